@@ -1,0 +1,150 @@
+"""Command line: a thin layer over the Python API.
+
+    tiltdem run [CONFIG.toml] [--theta 20] [--scale 1] [--seed 1] [--out runs/NAME] ...
+
+Bad input gets a one-line error naming the parameter and its range, and exit status 2, before any
+work starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+from .errors import ConfigError, NumericalInstability
+
+# CLI flag -> RunConfig field
+RUN_FLAGS = {
+    "theta": (float, "tilt angle theta [deg], in (0, 90)"),
+    "scale": (int, "system scale s >= 1 (N0 = 90, 372, 846, 1512, 2370 for s = 1..5)"),
+    "mu": (float, "friction coefficient mu >= 0"),
+    "fence_height": (float, "fence height h/d in (0, 1]"),
+    "kn": (float, "normal contact stiffness kn [N/m] > 0"),
+    "seed": (int, "seed of the extraction order >= 0"),
+    "interval": (float, "time between extractions [s] > 0"),
+    "max_extractions": (int, "stop after this many extractions"),
+    "dt": (float, "time step [s]"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tiltdem", description="Tilted granular monolayer: DEM of the extraction experiment.")
+    p.add_argument("--version", action="version", version=f"tiltdem {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the extraction protocol once",
+                       description="Run the paper's protocol (settle, shake, rest, extractions until the avalanche).")
+    r.add_argument("config", nargs="?", help="optional TOML file of run parameters (flags override it)")
+    for name, (typ, help_) in RUN_FLAGS.items():
+        r.add_argument("--" + name.replace("_", "-"), dest=name, type=_typed(name, typ), default=None, help=help_)
+    r.add_argument("--out", default=None, help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed})")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _typed(name: str, typ):
+    def convert(text: str):
+        try:
+            v = typ(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {'an integer' if typ is int else 'a number'}, got {text!r}")
+        if typ is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        return v
+    return convert
+
+
+def _fail(message: str) -> int:
+    print(f"tiltdem: error: {message}", file=sys.stderr)
+    return 2
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .config import RunConfig
+    from .protocol.experiment import Experiment
+    from .storage.output import check_writable
+
+    overrides = {name: getattr(args, name) for name in RUN_FLAGS}
+    try:
+        if args.config:
+            cfg = RunConfig.from_toml(args.config, **overrides)
+        else:
+            cfg = RunConfig.build(**overrides)
+        out = Path(args.out) if args.out else Path("runs") / f"s{cfg.scale}-theta{cfg.theta:g}-mu{cfg.mu:g}-seed{cfg.seed}"
+        check_writable(out)
+    except ConfigError as exc:
+        return _fail(str(exc))
+    print(f"tiltdem {__version__}: N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
+          f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, seed = {cfg.seed} -> {out}")
+    exp = Experiment(cfg)
+    bar = None if args.quiet else _ProgressBar(cfg)
+    try:
+        result = exp.run(out, progress=None if bar is None else bar.update)
+    except KeyboardInterrupt:
+        if bar:
+            bar.close()
+        print(f"interrupted: partial results kept in {out}", file=sys.stderr)
+        return 130
+    except NumericalInstability as exc:
+        if bar:
+            bar.close()
+        return _fail(f"{exc}. Partial results in {out}")
+    if bar:
+        bar.close()
+    s = result.summary
+    n_c = "none" if s["n_c"] is None else s["n_c"]
+    z_c = "-" if s["z_c"] is None else f"{s['z_c']:.3f}"
+    print(f"regime = {s['regime']}, n_c = {n_c}, n_s = {s['n_s']}, z0 = {s['z0']:.3f}, z_c = {z_c}, "
+          f"r_m = {s['r_m']:.3f}, extractions = {s['n_extractions']}, sim time = {s['sim_time']:.1f} s, "
+          f"wall time = {s['wall_time']:.1f} s")
+    print(f"wrote {out}/summary.json, extractions.csv, run.h5")
+    return 0
+
+
+class _ProgressBar:
+    """tqdm bar over simulated time; the total assumes the model's n_c until the run goes past it."""
+
+    def __init__(self, cfg):
+        from tqdm import tqdm
+
+        self.cfg = cfg
+        self.t_stages = cfg.settle_time + cfg.shake_time + cfg.rest_time
+        n0 = cfg.n0
+        n_est = math.log(4.27 / 5.22) / math.log(1.0 - 2.0 / n0) if n0 > 2 else 1.0
+        self.n_est = int(math.ceil(n_est)) if cfg.max_extractions is None else cfg.max_extractions
+        self.bar = tqdm(total=self._total(self.n_est), unit="s", unit_scale=False, dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}] {postfix}")
+        self.t_last = 0.0
+        self.w0 = time.perf_counter()
+        self.step0 = 0
+
+    def _total(self, n: int) -> float:
+        return self.t_stages + self.cfg.interval * n
+
+    def update(self, info: dict) -> None:
+        t, n = info["t"], info["n"]
+        if n >= self.n_est:
+            self.n_est = n + max(1, n // 10)
+            self.bar.total = self._total(self.n_est)
+        self.bar.update(t - self.t_last)
+        self.t_last = t
+        rate = info["step"] / max(time.perf_counter() - self.w0, 1e-9)
+        self.bar.set_description(f"{info['stage']:>7} n={n}", refresh=False)
+        self.bar.set_postfix_str(f"{rate:,.0f} steps/s", refresh=False)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "run":
+        return cmd_run(args)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""The validated configuration of one run of the experiment.
+
+Every field has a unit, an allowed range and a default; the defaults are the paper's values where
+the paper speaks and the project's documented choices where it is silent (docs/physics.md).
+Load from TOML with ``RunConfig.from_toml(path)``; lengths of the box are in sphere diameters d.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .contact.parameters import ContactLaw
+from .errors import ConfigError
+
+
+class RunConfig(BaseModel):
+    """One run of the extraction protocol. Units in each field's description."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # --- the system
+    scale: int = Field(1, ge=1, le=50, description="system scale s; N0 = 90, 372, 846, 1512, 2370 for s = 1..5 [-]")
+    theta: float = Field(20.0, gt=0.0, lt=90.0, description="tilt of the plane from the horizontal [deg]")
+    mu: float = Field(0.7, ge=0.0, le=10.0, description="Coulomb friction, sphere-sphere and sphere-wall [-]")
+    fence_height: float = Field(0.17, gt=0.0, le=1.0, description="fence height h in sphere diameters [d]")
+    fence_thickness: float = Field(0.1, gt=0.0, le=10.0, description="fence plate thickness [d]")
+    fence_gap: float = Field(0.0, ge=0.0, le=1.0, description="extra clearance between lattice and fence [d]")
+    lattice_gap: float = Field(0.0, ge=0.0, le=0.1, description="initial gap between lattice neighbours [d]")
+    diameter: float = Field(0.04, gt=0.0, le=10.0, description="sphere diameter d [m]")
+    mass: float = Field(2.93e-3, gt=0.0, le=1e3, description="sphere mass m [kg]")
+    gravity: float = Field(9.8, gt=0.0, le=1e3, description="gravitational acceleration g [m/s^2]")
+
+    # --- the contact law
+    kn: float = Field(1.0e4, gt=0.0, le=1e9, description="normal stiffness per contact k_n [N/m]")
+    kt_ratio: float = Field(0.5, gt=0.0, le=10.0, description="tangential stiffness k_t / k_n [-]")
+    restitution: float = Field(0.7, gt=0.0, le=1.0, description="normal restitution e_n [-]")
+    tangential_restitution: float = Field(0.7, gt=0.0, le=1.0, description="restitution e_t setting c_t [-]")
+    normal_damping: Literal["clamped_exact", "classic"] = Field(
+        "clamped_exact", description="c_n rule: exact e_n for the clamped law, or the unclamped formula")
+    wall_mass: Literal["rigid", "yade"] = Field(
+        "rigid", description="effective mass of sphere-wall contacts: m (rigid walls) or m/2 (YADE)")
+    tangential_damping: Literal["restitution", "none"] = Field(
+        "restitution", description="c_t from e_t with mass (2/7) m_eff, or 0 (YADE's Young route)")
+    cundall_damping: float = Field(0.0, ge=0.0, lt=1.0, description="YADE's global (Cundall) damping lambda [-]")
+
+    # --- integration
+    dt: float = Field(4.0e-5, gt=0.0, description="time step [s]; at most 0.2 pi / omega_max")
+    skin: float = Field(0.1, gt=0.0, le=2.0, description="Verlet skin of the neighbour lists [d]")
+    vmax: float = Field(50.0, gt=0.0, description="speed above which the run stops as unstable [m/s]")
+
+    # --- protocol
+    settle_time: float = Field(1.0, ge=0.0, le=1e4, description="settling under gravity [s]")
+    shake_time: float = Field(2.0, ge=0.0, le=1e4, description="duration of the horizontal shake [s]")
+    shake_velocity: float = Field(0.1, ge=0.0, le=10.0, description="shake velocity amplitude v0 [m/s]")
+    shake_period: float = Field(1.0, gt=0.0, le=1e4, description="shake period T [s]")
+    rest_time: float = Field(1.0, ge=0.0, le=1e4, description="rest after the shake [s]")
+    interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions [s]")
+    extraction_speed: float = Field(0.5, gt=0.0, le=100.0, description="imposed speed of an extracted sphere, normal to the floor [m/s]")
+    max_extractions: int | None = Field(None, ge=0, description="stop after this many extractions (None: until the avalanche or empty)")
+    avalanche_threshold: float = Field(0.8, gt=0.0, le=1.0, description="r(n) above which an interval is an avalanche [-]")
+    stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval")
+    contact_threshold: float = Field(0.0, ge=0.0, le=1e-3, description="overlap above which a contact counts in z [m]")
+    seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the extraction order [-]")
+
+    # --- output
+    snapshot_every: int = Field(10, ge=1, description="store a snapshot every k-th extraction [-]")
+    snapshots_before_avalanche: int = Field(3, ge=0, le=100, description="snapshots kept before the avalanche [-]")
+    trace_interval: float = Field(0.01, gt=0.0, description="sampling of the kinetic-energy trace [s]")
+
+    @model_validator(mode="after")
+    def _check_dt(self) -> "RunConfig":
+        dt_max = self.contact_law().max_stable_dt(self.mass)
+        if self.dt > dt_max:
+            raise ValueError(f"dt = {self.dt:g} s is too large for stability: must be <= {dt_max:.3g} s "
+                             f"(0.2 pi / omega_max for kn = {self.kn:g} N/m, m = {self.mass:g} kg)")
+        return self
+
+    # --- derived quantities
+    @property
+    def radius(self) -> float:
+        return 0.5 * self.diameter
+
+    @property
+    def n0(self) -> int:
+        from .geometry.lattice import n_spheres
+        return n_spheres(self.scale)
+
+    @property
+    def width(self) -> float:
+        """W = 8 s d [m], the lattice's width."""
+        return 8 * self.scale * self.diameter
+
+    def contact_law(self) -> ContactLaw:
+        return ContactLaw.from_restitution(
+            mass=self.mass, kn=self.kn, kt_ratio=self.kt_ratio, e_n=self.restitution,
+            e_t=self.tangential_restitution, mu=self.mu, normal_damping=self.normal_damping,
+            wall_mass=self.wall_mass, tangential_damping=self.tangential_damping)
+
+    def gravity_vector(self) -> tuple[float, float, float]:
+        """g in the plane's frame: g (0, -sin theta, -cos theta) [m/s^2]."""
+        th = math.radians(self.theta)
+        return (0.0, -self.gravity * math.sin(th), -self.gravity * math.cos(th))
+
+    def config_hash(self) -> str:
+        """A stable hash of every field (sha256 of the sorted JSON), first 16 hex digits."""
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    # --- construction with readable errors
+    @classmethod
+    def build(cls, **values: Any) -> "RunConfig":
+        """Validate ``values``; raise ConfigError naming the first bad parameter and its range."""
+        try:
+            return cls(**{k: v for k, v in values.items() if v is not None or k == "max_extractions"})
+        except ValidationError as exc:
+            raise _config_error(exc) from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path, **overrides: Any) -> "RunConfig":
+        """Read a TOML file of fields (top level or a [run] table); ``overrides`` win."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError("config", f"file not found: {path}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", f"{path} is not valid TOML: {exc}") from None
+        if "run" in data and isinstance(data["run"], dict):
+            data = data["run"]
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        return cls.build(**data)
+
+
+def describe_range(name: str) -> str:
+    """'must be in (0, 90) deg'-style description of a field's allowed values."""
+    field = RunConfig.model_fields[name]
+    lo = hi = None
+    lo_open = hi_open = False
+    for m in field.metadata:
+        for attr, is_lo, open_ in (("gt", True, True), ("ge", True, False), ("lt", False, True), ("le", False, False)):
+            v = getattr(m, attr, None)
+            if v is not None:
+                if is_lo:
+                    lo, lo_open = v, open_
+                else:
+                    hi, hi_open = v, open_
+    desc = field.description or ""
+    unit = desc[desc.rfind("[") + 1: desc.rfind("]")] if "[" in desc else ""
+    if lo is None and hi is None:
+        return desc
+    left = "(" if lo_open else "["
+    right = ")" if hi_open else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    if hi is None:
+        rng = f"> {lo_s}" if lo_open else f">= {lo_s}"
+    else:
+        rng = f"in {left}{lo_s}, {hi_s}{right}"
+    return f"must be {rng}" + (f" {unit}" if unit and unit != "-" else "")
+
+
+def _config_error(exc: ValidationError) -> ConfigError:
+    err = exc.errors()[0]
+    loc = err.get("loc") or ()
+    name = str(loc[0]) if loc else "config"
+    value = err.get("input")
+    if name in RunConfig.model_fields and err.get("type") in {"greater_than", "greater_than_equal", "less_than",
+                                                               "less_than_equal"}:
+        return ConfigError(name, f"got {value!r}, {describe_range(name)}")
+    if err.get("type") == "extra_forbidden":
+        return ConfigError(name, "unknown parameter")
+    msg = err.get("msg", "invalid value")
+    if name == "config" or not loc:
+        # model-level check (dt stability)
+        text = msg.removeprefix("Value error, ")
+        return ConfigError("dt" if "dt" in text else "config", text)
+    return ConfigError(name, f"got {value!r}: {msg}")

@@ -1,0 +1,205 @@
+"""The compiled time loop: many steps with no Python in between.
+
+One step, in YADE's order: (rebuild the neighbour lists if some sphere moved more than skin/2),
+reset forces, contact forces (pairs, floor, plates), leapfrog, move the container, remove spheres
+(an extracted sphere above its removal height, a sphere that left the removal box), record the
+trace. The loop stops early on a numerical blow-up or when the pair list needs more room; the
+counters say where it stopped, so the caller can grow the arrays and call again.
+
+Array layout (all owned by ``engine.scene.Scene``):
+
+* ``counters`` (int64): see the ``C_*`` indices below.
+* ``fparams`` (float64): dt [s], skin [m], Cundall lambda, vmax [m/s].
+* ``motion`` (float64): container velocity amplitude (3) [m/s], period [s] (0 = constant velocity),
+  start [s], end [s], floor moves with the container (0/1).
+* ``kill_box`` (float64): xmin, xmax, ymin, ymax [m], enabled (0/1).
+* ``trace`` (float64, (capacity, 3)): time [s], kinetic energy [J], active spheres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .forces import floor_forces, pair_forces, plate_forces
+from .integrate import leapfrog
+from .neighbors import build_pair_list, build_plate_candidates, carry_history
+
+# counters
+C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR = range(10)
+N_COUNTERS = 10
+# fparams
+F_DT, F_SKIN, F_CUNDALL, F_VMAX = range(4)
+N_FPARAMS = 4
+# status codes
+OK, UNSTABLE, PAIRS_FULL = 0, 1, 2
+# removal reasons
+KEPT, EXTRACTED, MIGRATED, REMOVED_BY_USER = 0, 1, 2, 3
+
+
+@njit(cache=True, error_model="numpy")
+def container_velocity(t, motion, out):
+    """Container velocity [m/s] at time t into ``out`` (3)."""
+    if motion[4] <= t < motion[5]:
+        s = 1.0 if motion[3] == 0.0 else math.sin(2.0 * math.pi * (t - motion[4]) / motion[3])
+        for k in range(3):
+            out[k] = motion[k] * s
+    else:
+        for k in range(3):
+            out[k] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def kinetic_energy(vel, omega, mass, inertia, active):
+    """Translational plus rotational kinetic energy [J] of the active spheres."""
+    e = 0.0
+    for i in range(vel.shape[0]):
+        if active[i]:
+            e += 0.5 * mass[i] * (vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
+            e += 0.5 * inertia[i] * (omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2)
+    return e
+
+
+@njit(cache=True, error_model="numpy")
+def remove_spheres(pos, active, imposed, remove_above, kill_box, removed_step, removed_reason, step):
+    """Remove spheres above their removal height (extracted) or outside the removal box (migrated).
+
+    Returns True if any sphere was removed (the neighbour lists must then be rebuilt).
+    """
+    use_box = kill_box[4] != 0.0
+    removed = False
+    for i in range(pos.shape[0]):
+        if not active[i]:
+            continue
+        if pos[i, 2] > remove_above[i]:
+            active[i] = 0
+            removed_step[i] = step
+            removed_reason[i] = EXTRACTED
+            removed = True
+        elif use_box and not imposed[i] and (pos[i, 0] < kill_box[0] or pos[i, 0] > kill_box[1]
+                                              or pos[i, 1] < kill_box[2] or pos[i, 1] > kill_box[3]):
+            active[i] = 0
+            removed_step[i] = step
+            removed_reason[i] = MIGRATED
+            removed = True
+    return removed
+
+
+@njit(cache=True, error_model="numpy")
+def rebuild(pos, radius, active, pos_at_build, skin,
+            pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft, tmp_i, tmp_j, tmp_shear, tmp_normal,
+            box_lo, box_hi, cand_s, cand_p, counters):
+    """Rebuild the pair and plate lists, carrying tangential history. Returns False if pairs overflow."""
+    n_new = build_pair_list(pos, radius, active, skin, tmp_i, tmp_j)
+    if n_new < 0:  # the lists are left as they were
+        return False, -n_new
+    n_old = counters[C_NPAIRS]
+    carry_history(pair_i, pair_j, pair_shear, pair_normal, n_old, tmp_i, tmp_j, tmp_shear, tmp_normal, n_new)
+    for k in range(n_new):
+        pair_i[k] = tmp_i[k]
+        pair_j[k] = tmp_j[k]
+        for q in range(3):
+            pair_shear[k, q] = tmp_shear[k, q]
+            pair_normal[k, q] = tmp_normal[k, q]
+            pair_ft[k, q] = 0.0
+        pair_fn[k] = 0.0
+    counters[C_NPAIRS] = n_new
+    counters[C_NCAND] = build_plate_candidates(pos, radius, active, box_lo, box_hi, skin, cand_s, cand_p)
+    for i in range(pos.shape[0]):
+        for q in range(3):
+            pos_at_build[i, q] = pos[i, q]
+    counters[C_REBUILD] = 0
+    counters[C_NREBUILDS] += 1
+    return True, n_new
+
+
+@njit(cache=True, error_model="numpy")
+def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
+              pos, vel, omega, radius, mass, inertia, active, imposed, remove_above,
+              removed_step, removed_reason, force, torque, pos_at_build,
+              pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft,
+              tmp_i, tmp_j, tmp_shear, tmp_normal,
+              floor_z, floor_shear, floor_fn, floor_ft,
+              box_lo, box_hi, box_moves, box_disp, plate_shear, plate_normal, plate_fn, plate_ft,
+              cand_s, cand_p, trace):
+    """Advance the scene by ``n_steps`` steps. Returns the number of steps done."""
+    dt = fparams[F_DT]
+    skin = fparams[F_SKIN]
+    cundall = fparams[F_CUNDALL]
+    vmax = fparams[F_VMAX]
+    n = pos.shape[0]
+    n_boxes = box_lo.shape[0]
+    vc = np.zeros(3)
+    floor_vel = np.zeros(3)
+    box_vel = np.zeros((max(n_boxes, 1), 3))
+    half_skin2 = (0.5 * skin) ** 2
+    counters[C_STATUS] = OK
+    for s in range(n_steps):
+        step = counters[C_STEP]
+        t = step * dt
+        if counters[C_REBUILD] != 0:
+            ok, needed = rebuild(pos, radius, active, pos_at_build, skin,
+                                 pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft,
+                                 tmp_i, tmp_j, tmp_shear, tmp_normal, box_lo, box_hi, cand_s, cand_p, counters)
+            if not ok:
+                counters[C_STATUS] = PAIRS_FULL
+                counters[C_BAD] = needed
+                return s
+            for p in range(n_boxes):
+                for q in range(3):
+                    box_disp[p, q] = 0.0
+        container_velocity(t, motion, vc)
+        for q in range(3):
+            floor_vel[q] = vc[q] if motion[6] != 0.0 else 0.0
+        for p in range(n_boxes):
+            for q in range(3):
+                box_vel[p, q] = vc[q] if box_moves[p] else 0.0
+        for i in range(n):  # force resetter
+            for q in range(3):
+                force[i, q] = 0.0
+                torque[i, q] = 0.0
+        pair_forces(pos, vel, omega, radius, force, torque,
+                    pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
+        if n_boxes > 0:
+            plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel,
+                         cand_s, cand_p, counters[C_NCAND], plate_shear, plate_normal, plate_fn, plate_ft, coef, dt)
+        if counters[C_HAS_FLOOR] != 0:
+            floor_forces(pos, vel, omega, radius, active, force, torque, floor_z[0], floor_vel,
+                         floor_shear, floor_fn, floor_ft, coef, dt)
+        bad, max_disp2 = leapfrog(pos, vel, omega, force, torque, mass, inertia, active, imposed, gravity, dt,
+                                  cundall, vmax, pos_at_build)
+        removed = remove_spheres(pos, active, imposed, remove_above, kill_box, removed_step, removed_reason, step + 1)
+        if bad >= 0:
+            counters[C_STATUS] = UNSTABLE
+            counters[C_BAD] = bad
+            counters[C_STEP] = step + 1
+            return s + 1
+        floor_z[0] += dt * floor_vel[2]
+        max_box2 = 0.0
+        for p in range(n_boxes):
+            d2 = 0.0
+            for q in range(3):
+                box_lo[p, q] += dt * box_vel[p, q]
+                box_hi[p, q] += dt * box_vel[p, q]
+                box_disp[p, q] += dt * box_vel[p, q]
+                d2 += box_disp[p, q] ** 2
+            if d2 > max_box2:
+                max_box2 = d2
+        if removed or max_disp2 > half_skin2 or max_box2 > half_skin2:
+            counters[C_REBUILD] = 1
+        counters[C_STEP] = step + 1
+        every = counters[C_TRACE_EVERY]
+        if every > 0 and (step + 1) % every == 0:
+            m = counters[C_TRACE_N]
+            if m < trace.shape[0]:
+                trace[m, 0] = (step + 1) * dt
+                trace[m, 1] = kinetic_energy(vel, omega, mass, inertia, active)
+                na = 0
+                for i in range(n):
+                    if active[i]:
+                        na += 1
+                trace[m, 2] = na
+                counters[C_TRACE_N] = m + 1
+    return n_steps

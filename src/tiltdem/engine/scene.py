@@ -1,0 +1,371 @@
+"""The scene API: spheres, a floor, plates, a moving container; run it and read it back.
+
+A ``Scene`` owns the arrays the compiled loop works on. Sphere ids are array indices: stable for
+the whole life of the scene and never reused; a removed sphere keeps its id and is only marked
+inactive. Everything is SI. Example, a head-on collision::
+
+    from tiltdem import Scene, ContactLaw
+    law = ContactLaw.from_restitution(mass=2.93e-3, kn=1e4, e_n=0.7, mu=0.7)
+    sc = Scene(dt=1e-6, gravity=(0, 0, 0), contact=law)
+    sc.add_spheres([[0, 0, 0], [0.0400001, 0, 0]], radius=0.02, mass=2.93e-3,
+                   velocities=[[0.5, 0, 0], [-0.5, 0, 0]])
+    sc.run(time=2e-3)
+    print(sc.velocities)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..contact.parameters import ContactLaw
+from ..errors import NumericalInstability
+from . import loop as L
+from .neighbors import default_skin
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """The contacts of a scene at one instant (delta >= 0), one row each.
+
+    kind: 0 sphere-sphere, 1 sphere-floor, 2 sphere-plate. id1 is the first sphere (or the floor
+    (-1) / plate index for walls, see ``kind``), id2 the sphere. overlap [m], normal (from 1 to 2),
+    fn [N] normal force magnitude, ft [N] tangential force on body 2, both from the last step.
+    """
+
+    kind: np.ndarray
+    id1: np.ndarray
+    id2: np.ndarray
+    overlap: np.ndarray
+    normal: np.ndarray
+    fn: np.ndarray
+    ft: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.kind.shape[0])
+
+
+class Scene:
+    """A DEM scene in the plane's frame (floor z = floor_z, any gravity vector).
+
+    Parameters: dt [s]; gravity [m/s^2] (3); contact: the law's coefficients; skin [m] of the
+    Verlet lists (default 0.2 R of the first spheres added); cundall: YADE's global damping lambda
+    (0 = off); vmax [m/s]: a sphere faster than this stops the run as unstable; trace_every: record
+    (t, kinetic energy, active count) every so many steps (0 = off).
+    """
+
+    def __init__(self, dt: float, gravity: Sequence[float], contact: ContactLaw, skin: float | None = None,
+                 cundall: float = 0.0, vmax: float = 100.0, trace_every: int = 0):
+        self.contact = contact
+        self.counters = np.zeros(L.N_COUNTERS, dtype=np.int64)
+        self.counters[L.C_REBUILD] = 1
+        self.counters[L.C_TRACE_EVERY] = trace_every
+        self.fparams = np.zeros(L.N_FPARAMS)
+        self.fparams[L.F_DT] = dt
+        self.fparams[L.F_CUNDALL] = cundall
+        self.fparams[L.F_VMAX] = vmax
+        self._skin = skin
+        self.coef = np.array([[c.kn, c.kt, c.cn, c.ct, c.mu] for c in (contact.sphere, contact.wall)], dtype=np.float64)
+        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3).copy()
+        self.motion = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+        self.kill_box = np.zeros(5)
+        self.floor_z = np.zeros(1)
+        self._alloc_spheres(0)
+        self.box_lo = np.zeros((0, 3))
+        self.box_hi = np.zeros((0, 3))
+        self.box_moves = np.zeros(0, dtype=np.int8)
+        self.box_disp = np.zeros((0, 3))
+        self._alloc_plate_state()
+        self._alloc_pairs(0)
+        self.trace = np.zeros((0, 3))
+
+    # ------------------------------------------------------------------ allocation
+    def _alloc_spheres(self, n: int) -> None:
+        self.pos = np.zeros((n, 3))
+        self.vel = np.zeros((n, 3))
+        self.omega = np.zeros((n, 3))
+        self.radius = np.zeros(n)
+        self.mass = np.zeros(n)
+        self.inertia = np.zeros(n)
+        self.active = np.zeros(n, dtype=np.int8)
+        self.imposed = np.zeros(n, dtype=np.int8)
+        self.remove_above = np.full(n, np.inf)
+        self.removed_step = np.full(n, -1, dtype=np.int64)
+        self.removed_reason = np.zeros(n, dtype=np.int8)
+        self.force = np.zeros((n, 3))
+        self.torque = np.zeros((n, 3))
+        self.pos_at_build = np.zeros((n, 3))
+        self.floor_shear = np.zeros((n, 3))
+        self.floor_fn = np.zeros(n)
+        self.floor_ft = np.zeros((n, 3))
+
+    def _alloc_plate_state(self) -> None:
+        n, p = self.pos.shape[0], self.box_lo.shape[0]
+        self.plate_shear = np.zeros((n, p, 3))
+        self.plate_normal = np.zeros((n, p, 3))
+        self.plate_fn = np.zeros((n, p))
+        self.plate_ft = np.zeros((n, p, 3))
+        self.cand_s = np.zeros(max(n * p, 1), dtype=np.int64)
+        self.cand_p = np.zeros(max(n * p, 1), dtype=np.int64)
+        self.counters[L.C_NCAND] = 0
+        self.counters[L.C_REBUILD] = 1
+
+    def _alloc_pairs(self, capacity: int) -> None:
+        capacity = max(capacity, 16)
+        self.pair_i = np.zeros(capacity, dtype=np.int64)
+        self.pair_j = np.zeros(capacity, dtype=np.int64)
+        self.pair_shear = np.zeros((capacity, 3))
+        self.pair_normal = np.zeros((capacity, 3))
+        self.pair_fn = np.zeros(capacity)
+        self.pair_ft = np.zeros((capacity, 3))
+        self.tmp_i = np.zeros(capacity, dtype=np.int64)
+        self.tmp_j = np.zeros(capacity, dtype=np.int64)
+        self.tmp_shear = np.zeros((capacity, 3))
+        self.tmp_normal = np.zeros((capacity, 3))
+
+    def _grow_pairs(self, needed: int) -> None:
+        old = (self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft)
+        n_pairs = int(self.counters[L.C_NPAIRS])
+        self._alloc_pairs(int(needed * 1.5) + 16)
+        for new, o in zip((self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft), old):
+            new[:n_pairs] = o[:n_pairs]
+
+    # ------------------------------------------------------------------ building
+    def add_spheres(self, positions, radius, mass, velocities=None, spins=None, inertia=None) -> np.ndarray:
+        """Add spheres; returns their ids. radius [m] and mass [kg] scalar or per sphere;
+        velocities [m/s] and spins [rad/s] default to zero; inertia [kg m^2] defaults to (2/5) m R^2."""
+        positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        k = positions.shape[0]
+        if positions.shape[1] != 3:
+            raise ValueError("positions must have shape (n, 3)")
+        radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (k,))
+        mass = np.broadcast_to(np.asarray(mass, dtype=np.float64), (k,))
+        if np.any(radius <= 0) or np.any(mass <= 0):
+            raise ValueError("radius and mass must be positive")
+        inertia = 0.4 * mass * radius**2 if inertia is None else np.broadcast_to(np.asarray(inertia, float), (k,))
+        n0 = self.pos.shape[0]
+        old = {name: getattr(self, name) for name in _SPHERE_ARRAYS}
+        self._alloc_spheres(n0 + k)
+        for name, arr in old.items():
+            getattr(self, name)[:n0] = arr
+        self.pos[n0:] = positions
+        if velocities is not None:
+            self.vel[n0:] = np.asarray(velocities, dtype=np.float64).reshape(k, 3)
+        if spins is not None:
+            self.omega[n0:] = np.asarray(spins, dtype=np.float64).reshape(k, 3)
+        self.radius[n0:] = radius
+        self.mass[n0:] = mass
+        self.inertia[n0:] = inertia
+        self.active[n0:] = 1
+        old_plate = (self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft)
+        self._alloc_plate_state()
+        for new, o in zip((self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft), old_plate):
+            new[:n0] = o
+        self._alloc_pairs_for(n0 + k)
+        if self._skin is None:
+            self._skin = default_skin(float(radius[0]))
+        self.fparams[L.F_SKIN] = self._skin
+        self.counters[L.C_REBUILD] = 1
+        return np.arange(n0, n0 + k)
+
+    def _alloc_pairs_for(self, n: int) -> None:
+        if self.pair_i.shape[0] < 8 * n:
+            self._grow_pairs(8 * n)
+
+    def add_floor(self, z: float = 0.0, moves_with_container: bool = True) -> None:
+        """An infinite floor plane at height z [m] with normal +z."""
+        self.counters[L.C_HAS_FLOOR] = 1
+        self.floor_z[0] = z
+        self.motion[6] = 1.0 if moves_with_container else 0.0
+
+    def add_plate(self, lo: Sequence[float], hi: Sequence[float], moves_with_container: bool = True) -> int:
+        """An axis-aligned box plate from corner lo to corner hi [m]; returns its index."""
+        lo_a = np.asarray(lo, dtype=np.float64).reshape(1, 3)
+        hi_a = np.asarray(hi, dtype=np.float64).reshape(1, 3)
+        if np.any(hi_a <= lo_a):
+            raise ValueError("plate corners must satisfy lo < hi on every axis")
+        old_plate = (self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft)
+        self.box_lo = np.vstack([self.box_lo, lo_a])
+        self.box_hi = np.vstack([self.box_hi, hi_a])
+        self.box_moves = np.append(self.box_moves, np.int8(1 if moves_with_container else 0))
+        self.box_disp = np.zeros((self.box_lo.shape[0], 3))
+        p_old = old_plate[1].shape[1]
+        self._alloc_plate_state()
+        for new, o in zip((self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft), old_plate):
+            new[:, :p_old] = o
+        return self.box_lo.shape[0] - 1
+
+    def set_container_motion(self, amplitude: Sequence[float], period: float = 0.0, start: float = 0.0,
+                             end: float = np.inf) -> None:
+        """Velocity of the floor and moving plates: amplitude sin(2 pi (t - start)/period) [m/s] for
+        start <= t < end (period 0: constant amplitude)."""
+        self.motion[:3] = np.asarray(amplitude, dtype=np.float64).reshape(3)
+        self.motion[3] = period
+        self.motion[4] = start
+        self.motion[5] = end
+
+    def set_removal_box(self, xmin: float, xmax: float, ymin: float, ymax: float) -> None:
+        """Spheres whose centre leaves this rectangle [m] are removed and counted as migrated."""
+        self.kill_box[:] = (xmin, xmax, ymin, ymax, 1.0)
+
+    def impose_velocity(self, ids, velocity: Sequence[float], remove_above: float | None = None) -> None:
+        """Block all degrees of freedom of ``ids`` and move them at ``velocity`` [m/s] (spin set to 0);
+        remove them once their centre is above ``remove_above`` [m]."""
+        ids = np.atleast_1d(ids)
+        self.imposed[ids] = 1
+        self.vel[ids] = np.asarray(velocity, dtype=np.float64)
+        self.omega[ids] = 0.0
+        if remove_above is not None:
+            self.remove_above[ids] = remove_above
+
+    def remove(self, ids) -> None:
+        """Remove spheres now (their contacts are erased at the next step)."""
+        ids = np.atleast_1d(ids)
+        ids = ids[self.active[ids] == 1]
+        self.active[ids] = 0
+        self.removed_step[ids] = self.step
+        self.removed_reason[ids] = L.REMOVED_BY_USER
+        self.counters[L.C_REBUILD] = 1  # the lists must never hold removed spheres
+
+    def rebuild_neighbours(self) -> None:
+        """Ask for a neighbour-list rebuild before the next step (history is carried over)."""
+        self.counters[L.C_REBUILD] = 1
+
+    def refresh_neighbours(self) -> None:
+        """Rebuild the neighbour lists now if they are out of date (used before measurements)."""
+        while self.counters[L.C_REBUILD] != 0:
+            ok, needed = L.rebuild(self.pos, self.radius, self.active, self.pos_at_build, self.fparams[L.F_SKIN],
+                                   self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn,
+                                   self.pair_ft, self.tmp_i, self.tmp_j, self.tmp_shear, self.tmp_normal,
+                                   self.box_lo, self.box_hi, self.cand_s, self.cand_p, self.counters)
+            if ok:
+                self.box_disp[:] = 0.0
+            else:
+                self._grow_pairs(int(needed))
+
+    # ------------------------------------------------------------------ running
+    @property
+    def dt(self) -> float:
+        return float(self.fparams[L.F_DT])
+
+    @property
+    def step(self) -> int:
+        return int(self.counters[L.C_STEP])
+
+    @property
+    def time(self) -> float:
+        return self.step * self.dt
+
+    def enable_trace(self, every: int, capacity: int) -> None:
+        """Record (t, kinetic energy, active count) every ``every`` steps, up to ``capacity`` rows."""
+        self.counters[L.C_TRACE_EVERY] = every
+        self.counters[L.C_TRACE_N] = 0
+        self.trace = np.zeros((capacity, 3))
+
+    def run(self, time: float | None = None, steps: int | None = None, chunk: int = 0,
+            callback: Callable[["Scene"], None] | None = None) -> None:
+        """Advance by ``time`` [s] (rounded to whole steps) or ``steps``. With ``chunk`` > 0 the loop
+        returns to Python every ``chunk`` steps to call ``callback(scene)`` (progress, checks)."""
+        if (time is None) == (steps is None):
+            raise ValueError("give exactly one of time or steps")
+        if steps is None:
+            steps = int(round(time / self.dt))
+        remaining = int(steps)
+        chunk = remaining if chunk <= 0 else chunk
+        while remaining > 0:
+            todo = min(chunk, remaining)
+            done = self._run_compiled(todo)
+            remaining -= done
+            status = int(self.counters[L.C_STATUS])
+            if status == L.PAIRS_FULL:
+                self._grow_pairs(int(self.counters[L.C_BAD]))
+                continue
+            if status == L.UNSTABLE:
+                i = int(self.counters[L.C_BAD])
+                raise NumericalInstability(
+                    f"numerical instability at step {self.step} (t = {self.time:.6f} s): sphere {i} has "
+                    f"velocity {self.vel[i].tolist()} m/s at {self.pos[i].tolist()} m; reduce dt or check the "
+                    f"contact stiffness", sphere=i, step=self.step)
+            if callback is not None:
+                callback(self)
+
+    def _run_compiled(self, n_steps: int) -> int:
+        return L.run_steps(
+            n_steps, self.counters, self.fparams, self.coef, self.gravity, self.motion, self.kill_box,
+            self.pos, self.vel, self.omega, self.radius, self.mass, self.inertia, self.active, self.imposed,
+            self.remove_above, self.removed_step, self.removed_reason, self.force, self.torque, self.pos_at_build,
+            self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft,
+            self.tmp_i, self.tmp_j, self.tmp_shear, self.tmp_normal,
+            self.floor_z, self.floor_shear, self.floor_fn, self.floor_ft,
+            self.box_lo, self.box_hi, self.box_moves, self.box_disp, self.plate_shear, self.plate_normal,
+            self.plate_fn, self.plate_ft, self.cand_s, self.cand_p, self.trace)
+
+    # ------------------------------------------------------------------ reading
+    @property
+    def n_spheres(self) -> int:
+        """Spheres ever added (ids 0 .. n_spheres - 1)."""
+        return int(self.pos.shape[0])
+
+    @property
+    def ids(self) -> np.ndarray:
+        """Ids of the spheres still in the scene."""
+        return np.flatnonzero(self.active)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Centres [m] of the spheres in the scene, in id order (a copy)."""
+        return self.pos[self.active == 1].copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Velocities [m/s] (half-step, leapfrog) of the spheres in the scene, in id order."""
+        return self.vel[self.active == 1].copy()
+
+    @property
+    def spins(self) -> np.ndarray:
+        """Angular velocities [rad/s] of the spheres in the scene, in id order."""
+        return self.omega[self.active == 1].copy()
+
+    def kinetic_energy(self) -> float:
+        """Translational + rotational kinetic energy [J] of the spheres in the scene."""
+        return float(L.kinetic_energy(self.vel, self.omega, self.mass, self.inertia, self.active))
+
+    def contacts(self) -> Contacts:
+        """All contacts with delta >= 0 at the current positions, with forces from the last step."""
+        self.refresh_neighbours()
+        rows: list[tuple] = []
+        n_pairs = int(self.counters[L.C_NPAIRS])
+        if n_pairs:
+            i, j = self.pair_i[:n_pairs], self.pair_j[:n_pairs]
+            d = self.pos[j] - self.pos[i]
+            dist = np.linalg.norm(d, axis=1)
+            delta = self.radius[i] + self.radius[j] - dist
+            keep = (delta >= 0) & (self.active[i] == 1) & (self.active[j] == 1)
+            k = np.flatnonzero(keep)
+            rows.append((np.zeros(k.size, int), i[k], j[k], delta[k], d[k] / dist[k, None],
+                         self.pair_fn[k], self.pair_ft[k]))
+        if self.counters[L.C_HAS_FLOOR]:
+            delta = self.radius - (self.pos[:, 2] - self.floor_z[0])
+            k = np.flatnonzero((delta >= 0) & (self.active == 1))
+            nrm = np.tile([0.0, 0.0, 1.0], (k.size, 1))
+            rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, self.floor_fn[k], self.floor_ft[k]))
+        for p in range(self.box_lo.shape[0]):
+            closest = np.clip(self.pos, self.box_lo[p], self.box_hi[p])
+            d = self.pos - closest
+            dist = np.linalg.norm(d, axis=1)
+            delta = self.radius - dist
+            k = np.flatnonzero((delta >= 0) & (self.active == 1) & (dist > 0))
+            rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], d[k] / dist[k, None],
+                         self.plate_fn[k, p], self.plate_ft[k, p]))
+        if not rows:
+            e = np.zeros(0)
+            return Contacts(e.astype(int), e.astype(int), e.astype(int), e, np.zeros((0, 3)), e, np.zeros((0, 3)))
+        cols = list(zip(*rows))
+        return Contacts(*(np.concatenate(c) for c in cols))
+
+
+_SPHERE_ARRAYS = ("pos", "vel", "omega", "radius", "mass", "inertia", "active", "imposed", "remove_above",
+                  "removed_step", "removed_reason", "force", "torque", "pos_at_build", "floor_shear",
+                  "floor_fn", "floor_ft")

@@ -1,0 +1,237 @@
+"""The paper's experiment: settle, shake, rest, then extract one sphere at a time until the avalanche.
+
+``build_scene(config)`` makes the tilted box with its lattice; ``Experiment(config).run(out)`` runs
+the protocol of experiment.md and writes the run folder. Time line (defaults):
+
+    0 s ─ settle ─ 1 s ─ shake ─ 3 s ─ rest ─ 4 s ─ extraction 1 ─ 7 s ─ extraction 2 ─ ...
+
+Measurements after each extraction n (n = 0 is the initial stage) are taken at the end of its
+interval: z_mean and E over the spheres inside; N_in(n) is counted just after the extraction, N_out(n)
+is the number of spheres that migrated out during the interval.
+"""
+
+from __future__ import annotations
+
+import math
+import time as wallclock
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import __version__
+from ..config import RunConfig
+from ..engine import loop as L
+from ..engine.scene import Scene
+from ..geometry.lattice import Fence, fence_for, hexagonal_lattice
+from ..measure.contacts import scene_fields
+from ..measure.regime import classify, migration_ratio
+
+SUMMARY_KEYS = ("N0", "theta", "scale", "mu", "fence_height", "kn", "dt", "seed", "z0", "n_c", "z_c", "r_m",
+                "regime", "n_extractions", "steps", "sim_time", "wall_time", "version")
+
+
+def build_scene(cfg: RunConfig) -> tuple[Scene, Fence]:
+    """The lattice on the tilted floor inside its fence, at rest; the removal box one d outside."""
+    d = cfg.diameter
+    lattice = hexagonal_lattice(cfg.scale, d, gap=cfg.lattice_gap * d)
+    fence = fence_for(lattice, cfg.scale, d, cfg.fence_height * d, cfg.fence_thickness * d, gap=cfg.fence_gap * d,
+                      lattice_gap=cfg.lattice_gap * d)
+    scene = Scene(dt=cfg.dt, gravity=cfg.gravity_vector(), contact=cfg.contact_law(), skin=cfg.skin * d,
+                  cundall=cfg.cundall_damping, vmax=cfg.vmax)
+    scene.add_spheres(lattice, radius=cfg.radius, mass=cfg.mass)
+    scene.add_floor(0.0, moves_with_container=True)
+    for lo, hi in fence.plates():
+        scene.add_plate(lo, hi, moves_with_container=True)
+    scene.set_removal_box(fence.x_min - d, fence.x_max + d, fence.y_min - d, fence.y_max + d)
+    return scene, fence
+
+
+@dataclass
+class RunResult:
+    """What a run produced: the table rows, the summary, and the run folder (if any)."""
+
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    folder: Path | None = None
+    snapshots: list[dict[str, Any]] = field(default_factory=list)
+
+
+class Experiment:
+    """One run of the extraction protocol for a ``RunConfig``."""
+
+    def __init__(self, config: RunConfig):
+        self.cfg = config
+        self.scene, self.fence = build_scene(config)
+        self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(config.seed).spawn(1)[0]))
+        self.rows: list[dict[str, Any]] = []
+        self.writer = None
+        self.snapshots_kept: list[dict[str, Any]] = []
+        self._recent: deque[dict[str, Any]] = deque(maxlen=max(config.snapshots_before_avalanche, 0) or None)
+        self._trace_every = max(1, int(round(config.trace_interval / config.dt)))
+        self._chunk = max(1, int(round(0.1 / config.dt)))
+        self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
+        self.progress: Callable[[dict[str, Any]], None] | None = None
+        self._t_wall0 = 0.0
+
+    # ------------------------------------------------------------------ running
+    def _advance(self, duration: float, label: str, n: int) -> None:
+        steps = int(round(duration / self.cfg.dt))
+
+        def tick(scene: Scene) -> None:
+            m = int(scene.counters[L.C_TRACE_N])
+            if self.writer is not None:
+                self.writer.add_trace(scene.trace[:m].copy())
+            scene.counters[L.C_TRACE_N] = 0
+            if self.progress is not None:
+                self.progress({"t": scene.time, "n": n, "stage": label, "step": scene.step})
+
+        self.scene.run(steps=steps, chunk=self._chunk, callback=tick)
+
+    def inside_ids(self) -> np.ndarray:
+        """Ids of the spheres in the scene whose centre lies within the fence's footprint."""
+        sc = self.scene
+        ok = (sc.active == 1) & (sc.imposed == 0) & self.fence.inside(sc.pos)
+        return np.flatnonzero(ok)
+
+    def _measure(self, n: int, n_in: int, step_start: int, extracted: int) -> dict[str, Any]:
+        sc = self.scene
+        z, e, _ = scene_fields(sc, self.cfg.contact_threshold)
+        inside = self.inside_ids()
+        migrated = (sc.removed_reason == L.MIGRATED) & (sc.removed_step > step_start) & (sc.removed_step <= sc.step)
+        n_out = int(migrated.sum())
+        plate_fn = sc.plate_fn[sc.active == 1]
+        row = {
+            "n": n, "t": sc.time, "N_in": n_in, "N_out": n_out, "r": migration_ratio(n_out, n_in),
+            "z_mean": float(z[inside].mean()) if inside.size else math.nan,
+            "E_elastic": float(e[inside].sum()), "E_kinetic": sc.kinetic_energy(), "extracted_id": extracted,
+            "N_active": int(sc.active.sum()), "F_floor": float(sc.floor_fn[sc.active == 1].sum()),
+            "F_fence": float(plate_fn.sum()), "step": sc.step,
+        }
+        self._last_fields = (z, e)
+        return row
+
+    def _snapshot(self, n: int, reason: str) -> dict[str, Any]:
+        sc = self.scene
+        z, e = self._last_fields
+        ids = sc.ids
+        inside = self.fence.inside(sc.pos[ids])
+        return {"n": n, "t": sc.time, "step": sc.step, "reason": reason, "id": ids.astype(np.int64),
+                "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(), "spin": sc.omega[ids].copy(),
+                "z": z[ids].astype(np.int64), "E": e[ids].copy(), "inside": inside}
+
+    def _keep_snapshot(self, snap: dict[str, Any]) -> None:
+        self.snapshots_kept.append(snap)
+        if self.writer is not None:
+            self.writer.add_snapshot(snap)
+
+    def run(self, out: str | Path | None = None, progress: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
+        """Run the whole protocol; write the run folder ``out`` if given. Ctrl-C keeps what was done."""
+        from ..storage.output import RunWriter
+
+        cfg = self.cfg
+        self.progress = progress
+        self._t_wall0 = wallclock.perf_counter()
+        if out is not None:
+            self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
+        status = "completed"
+        error = None
+        z_settle = None
+        try:
+            sc = self.scene
+            n0 = sc.n_spheres
+            self._advance(cfg.settle_time, "settle", 0)
+            z, _, _ = scene_fields(sc, cfg.contact_threshold)
+            inside = self.inside_ids()
+            z_settle = float(z[inside].mean()) if inside.size else math.nan
+            t_shake = sc.time
+            sc.set_container_motion((cfg.shake_velocity, 0.0, 0.0), period=cfg.shake_period, start=t_shake,
+                                    end=t_shake + cfg.shake_time)
+            self._advance(cfg.shake_time, "shake", 0)
+            self._advance(cfg.rest_time, "rest", 0)
+            self._add_row(self._measure(0, n0, 0, -1))
+            n = 0
+            while True:
+                if self._should_stop(n):
+                    break
+                candidates = self.inside_ids()
+                if candidates.size == 0:
+                    break
+                n += 1
+                chosen = int(candidates[self.rng.integers(candidates.size)])
+                step_start = sc.step
+                sc.impose_velocity(chosen, (0.0, 0.0, cfg.extraction_speed),
+                                   remove_above=cfg.radius + cfg.diameter)
+                self._advance(cfg.interval, "extract", n)
+                self._add_row(self._measure(n, int(candidates.size) - 1, step_start, chosen))
+        except KeyboardInterrupt:
+            status = "interrupted"
+        except Exception as exc:  # recorded in the summary, then re-raised
+            status = "failed"
+            error = f"{type(exc).__name__}: {exc}"
+            summary = self._summary(status, z_settle, error)
+            if self.writer is not None:
+                self.writer.close(summary)
+            raise
+        summary = self._summary(status, z_settle, error)
+        if self.writer is not None:
+            self.writer.close(summary)
+        if status == "interrupted":
+            raise KeyboardInterrupt
+        return RunResult(self.rows, summary, Path(out) if out is not None else None, self.snapshots_kept)
+
+    def _add_row(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        if self.writer is not None:
+            self.writer.add_row(row)
+        n = row["n"]
+        snap = None
+        avalanche = row["r"] > self.cfg.avalanche_threshold
+        if n == 0 or n % self.cfg.snapshot_every == 0 or avalanche:
+            snap = self._snapshot(n, "avalanche" if avalanche else "regular")
+            if avalanche:
+                for old in self._recent:
+                    old["reason"] = "before_avalanche"
+                    self._keep_snapshot(old)
+                self._recent.clear()
+            self._keep_snapshot(snap)
+        elif self.cfg.snapshots_before_avalanche > 0:
+            self._recent.append(self._snapshot(n, "recent"))
+
+    def _should_stop(self, n: int) -> bool:
+        cfg = self.cfg
+        if cfg.max_extractions is not None and n >= cfg.max_extractions:
+            return True
+        if cfg.stop_after_avalanche and any(r["r"] > cfg.avalanche_threshold for r in self.rows):
+            return True
+        return False
+
+    def _summary(self, status: str, z_settle: float | None, error: str | None) -> dict[str, Any]:
+        cfg = self.cfg
+        rows = self.rows
+        out = classify([r["n"] for r in rows], [r["N_in"] for r in rows], [r["N_out"] for r in rows],
+                       [r["z_mean"] for r in rows], cfg.avalanche_threshold, z_settle) if rows else None
+        summary = {
+            "N0": cfg.n0, "theta": cfg.theta, "scale": cfg.scale, "mu": cfg.mu, "fence_height": cfg.fence_height,
+            "kn": cfg.kn, "dt": cfg.dt, "seed": cfg.seed,
+            "z0": rows[0]["z_mean"] if rows else None,
+            "n_c": out.n_c if out else None, "z_c": out.z_c if out else None,
+            "r_m": out.r_m if out else None, "regime": out.regime if out else None,
+            "n_extractions": rows[-1]["n"] if rows else 0,
+            "steps": self.scene.step, "sim_time": self.scene.time,
+            "wall_time": wallclock.perf_counter() - self._t_wall0, "version": __version__,
+            "n_s": out.n_s if out else None, "z_settle": z_settle,
+            "N_out0": rows[0]["N_out"] if rows else None,
+            "status": status, "error": error, "config_hash": cfg.config_hash(),
+            "neighbour_rebuilds": int(self.scene.counters[L.C_NREBUILDS]),
+            "config": cfg.model_dump(mode="json"),
+        }
+        return summary
+
+
+def run_experiment(config: RunConfig, out: str | Path | None = None,
+                   progress: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
+    """Run the protocol for ``config``; write the run folder ``out`` if given."""
+    return Experiment(config).run(out, progress)

@@ -1,0 +1,136 @@
+"""Per-run output: ``summary.json``, ``extractions.csv`` and ``run.h5`` in one run folder.
+
+Written as the run goes, so an interrupted run keeps everything up to its last interval:
+each table row is appended and flushed to the CSV and to HDF5 at once; ``summary.json`` is written
+atomically (temporary file, then rename) at the end, or with ``status = "interrupted"`` / ``"failed"``.
+
+run.h5 layout:
+
+* attrs: ``config`` (JSON of every field), ``config_hash``, ``version``.
+* ``extractions/<column>``: one resizable 1-D dataset per table column (see ``COLUMNS``).
+* ``snapshots/n_00012``: ``id`` (int64), ``position`` (m), ``velocity`` (m/s), ``spin`` (rad/s),
+  ``z`` (lateral contacts), ``E`` (J), ``inside`` (bool); attrs ``n``, ``t`` (s), ``step``, ``reason``.
+  The sphere count changes from snapshot to snapshot; ``id`` is stable across the run.
+* ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from ..errors import ConfigError
+
+COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",
+           "F_floor", "F_fence", "step")
+INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
+
+
+def check_writable(folder: Path) -> None:
+    """Create ``folder`` and make sure files can be written there; ConfigError('out', ...) if not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".tiltdem-write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError("out", f"cannot write to {folder}: {exc.strerror or exc}") from None
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return x
+
+
+class RunWriter:
+    """Writes one run folder as the run proceeds."""
+
+    def __init__(self, folder: str | Path, config_json: str, config_hash: str, version: str):
+        self.folder = Path(folder)
+        check_writable(self.folder)
+        for name in ("summary.json", "extractions.csv", "run.h5"):
+            (self.folder / name).unlink(missing_ok=True)
+        self._csv_file = open(self.folder / "extractions.csv", "w", newline="")
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(COLUMNS)
+        self._csv_file.flush()
+        self.h5 = h5py.File(self.folder / "run.h5", "w")
+        self.h5.attrs["config"] = config_json
+        self.h5.attrs["config_hash"] = config_hash
+        self.h5.attrs["version"] = version
+        g = self.h5.create_group("extractions")
+        for c in COLUMNS:
+            g.create_dataset(c, shape=(0,), maxshape=(None,), dtype="i8" if c in INT_COLUMNS else "f8", chunks=(256,))
+        t = self.h5.create_group("trace")
+        for c, dt in (("t", "f8"), ("E_kinetic", "f8"), ("N_active", "i8")):
+            t.create_dataset(c, shape=(0,), maxshape=(None,), dtype=dt, chunks=(4096,))
+        self.h5.create_group("snapshots")
+        self.h5.flush()
+
+    def add_row(self, row: dict[str, Any]) -> None:
+        self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
+        self._csv_file.flush()
+        g = self.h5["extractions"]
+        for c in COLUMNS:
+            ds = g[c]
+            ds.resize((ds.shape[0] + 1,))
+            ds[-1] = row[c]
+        self.h5.flush()
+
+    def add_trace(self, trace: np.ndarray) -> None:
+        """Append rows (t, E_kinetic, N_active)."""
+        if trace.shape[0] == 0:
+            return
+        g = self.h5["trace"]
+        for k, c in enumerate(("t", "E_kinetic", "N_active")):
+            ds = g[c]
+            m = ds.shape[0]
+            ds.resize((m + trace.shape[0],))
+            ds[m:] = trace[:, k]
+
+    def add_snapshot(self, snap: dict[str, Any]) -> None:
+        name = f"n_{int(snap['n']):05d}"
+        g = self.h5["snapshots"]
+        if name in g:
+            return
+        s = g.create_group(name)
+        for key in ("id", "position", "velocity", "spin", "z", "E", "inside"):
+            s.create_dataset(key, data=snap[key], compression="gzip", compression_opts=4)
+        for key in ("n", "t", "step", "reason"):
+            s.attrs[key] = snap[key]
+        self.h5.flush()
+
+    def close(self, summary: dict[str, Any]) -> None:
+        try:
+            self.h5.attrs["summary"] = json.dumps(_jsonable(summary))
+            self.h5.close()
+        finally:
+            self._csv_file.close()
+            write_json_atomic(self.folder / "summary.json", summary)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, (float, np.floating)):
+        return "" if not math.isfinite(v) else repr(float(v))
+    return str(v)

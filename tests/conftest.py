@@ -1,0 +1,22 @@
+"""Shared fixtures. Numba kernels are compiled once per process (and cached on disk), so the tests
+share compiled state simply by running in one pytest process."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))  # for tests/reference.py
+
+from tiltdem import ContactLaw  # noqa: E402
+
+MASS = 2.93e-3  # kg, the paper's sphere
+RADIUS = 0.02  # m
+
+
+@pytest.fixture(scope="session")
+def law() -> ContactLaw:
+    """The paper's law: kn = 1e4 N/m, kt = 0.5 kn, e = 0.7, mu = 0.7, rigid walls."""
+    return ContactLaw.from_restitution(mass=MASS)

@@ -1,0 +1,77 @@
+"""The command line: bad input is refused up front with a one-line message and exit status 2."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from tiltdem.cli import main
+
+
+@pytest.mark.parametrize("args,parameter,allowed", [
+    (["--theta", "95"], "theta", "(0, 90) deg"),
+    (["--theta", "0"], "theta", "(0, 90) deg"),
+    (["--scale", "0"], "scale", "[1, 50]"),
+    (["--mu", "-0.1"], "mu", "[0, 10]"),
+    (["--fence-height", "0"], "fence_height", "(0, 1] d"),
+    (["--kn", "0"], "kn", "(0, 1e+09] N/m"),
+    (["--kn", "-5"], "kn", "(0, 1e+09] N/m"),
+    (["--dt", "1e-3"], "dt", "<= 0.000182 s"),
+    (["--interval", "0"], "interval", "(0, 10000] s"),
+])
+def test_bad_values_are_refused(args, parameter, allowed, capsys, tmp_path):
+    code = main(["run", *args, "--out", str(tmp_path / "r"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1
+    assert err.startswith(f"tiltdem: error: {parameter}:")
+    assert allowed in err
+    assert not (tmp_path / "r" / "summary.json").exists()  # no work started
+
+
+def test_non_numbers_are_refused(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--theta", "abc"])
+    assert exc.value.code == 2
+    assert "theta must be a number" in capsys.readouterr().err
+
+
+def test_unwritable_output_is_refused(capsys, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = main(["run", "--out", str(blocker / "run"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "out: cannot write to" in err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+def test_read_only_folder_is_refused(capsys, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    assert main(["run", "--out", str(ro / "run"), "--quiet"]) == 2
+
+
+def test_toml_config_and_flags(tmp_path, capsys):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text("[run]\nscale = 1\ntheta = 25.0\nsettle_time = 0.1\nshake_time = 0.1\nrest_time = 0.1\n"
+                   "interval = 0.2\nmax_extractions = 2\n")
+    out = tmp_path / "r"
+    assert main(["run", str(cfg), "--seed", "5", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["theta"] == 25.0 and summary["seed"] == 5 and summary["n_extractions"] == 2
+    assert "regime =" in capsys.readouterr().out
+
+
+def test_toml_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("theta = 120\n")
+    assert main(["run", str(bad), "--quiet"]) == 2
+    assert "theta: got 120" in capsys.readouterr().err
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("tilt = 20\n")
+    assert main(["run", str(unknown), "--quiet"]) == 2
+    assert "tilt: unknown parameter" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "missing.toml"), "--quiet"]) == 2

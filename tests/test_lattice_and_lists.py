@@ -1,0 +1,119 @@
+"""The lattice, the coordination count, and the neighbour lists (history across rebuilds)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltdem import Scene
+from tiltdem.config import RunConfig
+from tiltdem.engine import loop as L
+from tiltdem.geometry.lattice import edge_offset, fence_for, hexagonal_lattice, n_spheres
+from tiltdem.measure.contacts import scene_fields
+from tiltdem.protocol.experiment import build_scene
+
+from conftest import MASS, RADIUS
+
+D = 2 * RADIUS
+
+
+@pytest.mark.parametrize("scale,n0", [(1, 90), (2, 372), (3, 846), (4, 1512), (5, 2370)])
+def test_sphere_counts(scale, n0):
+    assert n_spheres(scale) == n0
+    assert hexagonal_lattice(scale, D).shape == (n0, 3)
+
+
+def test_fence_touches_the_lattice():
+    lat = hexagonal_lattice(2, D)
+    fence = fence_for(lat, 2, D, 0.17 * D, 0.1 * D)
+    a = edge_offset(D, 0.17 * D)
+    assert a == pytest.approx(0.3756 * D, abs=1e-4 * D)
+    assert lat[:, 0].min() - fence.x_min == pytest.approx(a, abs=1e-12)
+    assert fence.x_max - lat[:, 0].max() == pytest.approx(a, abs=1e-12)
+    assert lat[:, 1].min() - fence.y_min == pytest.approx(a, abs=1e-12)
+    assert fence.y_max - lat[:, 1].max() == pytest.approx(a, abs=1e-12)
+    assert fence.inside(lat).all()
+
+
+def test_perfect_hexagonal_patch_has_z6_in_the_bulk(law):
+    # squeeze the lattice by 1e-9 d so that every neighbour pair overlaps (delta > 0 counts)
+    lat = hexagonal_lattice(2, D, gap=-1e-9 * D)
+    sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law)
+    sc.add_spheres(lat, radius=RADIUS, mass=MASS)
+    z, e, _ = scene_fields(sc)
+    x, y = lat[:, 0], lat[:, 1]
+    bulk = (y > y.min() + 0.1 * D) & (y < y.max() - 0.1 * D) & (x > x.min() + 0.6 * D) & (x < x.max() - 0.6 * D)
+    assert bulk.sum() > 200
+    assert (z[bulk] == 6).all()
+    # against a direct O(N^2) count of the same rule
+    d = np.linalg.norm(lat[:, None, :] - lat[None, :, :], axis=2)
+    direct = ((d < D) & (d > 0)).sum(axis=1)
+    np.testing.assert_array_equal(z, direct)
+    assert e[bulk] == pytest.approx(6 * 0.25 * law.sphere.kn * (1e-9 * D) ** 2, rel=1e-4)
+
+
+def loaded_contact(law, skin):
+    """Two spheres in contact, one dragged tangentially at 1 mm/s: the spring grows kt dt v a step."""
+    sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law, skin=skin)
+    sc.add_spheres([[0, 0, 0], [D - 1e-6, 0, 0]], radius=RADIUS, mass=MASS)
+    sc.impose_velocity([0], (0, 0, 0))
+    sc.impose_velocity([1], (0, 1e-3, 0))
+    return sc
+
+
+def test_tangential_history_survives_rebuild(law):
+    a, b = loaded_contact(law, 0.2 * RADIUS), loaded_contact(law, 0.2 * RADIUS)
+    a.run(steps=200)
+    b.run(steps=200)
+    before = a.contacts().ft.copy()
+    assert np.linalg.norm(before) > 0
+    n0 = int(a.counters[L.C_NREBUILDS])
+    a.rebuild_neighbours()
+    a.run(steps=100)
+    b.run(steps=100)
+    assert int(a.counters[L.C_NREBUILDS]) == n0 + 1
+    np.testing.assert_array_equal(a.pair_shear[:1], b.pair_shear[:1])  # bit for bit
+    np.testing.assert_array_equal(a.contacts().ft, b.contacts().ft)
+
+
+def test_trajectory_independent_of_rebuild_schedule():
+    # a small skin rebuilds often, a large one rarely: the same touching pairs in the same order
+    # give bit-identical trajectories
+    runs = []
+    for skin in (0.005, 0.5):
+        cfg = RunConfig.build(scale=1, skin=skin)
+        sc, _ = build_scene(cfg)
+        sc.set_container_motion((0.1, 0, 0), period=1.0, start=0.0, end=1.0)
+        sc.run(time=0.3)
+        runs.append(sc)
+    small, large = runs
+    assert small.counters[L.C_NREBUILDS] > 5 * large.counters[L.C_NREBUILDS]
+    np.testing.assert_array_equal(small.pos, large.pos)
+    np.testing.assert_array_equal(small.omega, large.omega)
+
+
+def test_pair_list_grows_when_full(law):
+    # a dense random cluster overflows the initial capacity: the scene grows it and goes on
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 3 * D, size=(60, 3))
+    sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law, skin=2 * D)
+    sc.add_spheres(pos, radius=RADIUS, mass=MASS)
+    sc.run(steps=1)
+    n_pairs = int(sc.counters[L.C_NPAIRS])
+    expected = sum(1 for i in range(60) for j in range(i + 1, 60)
+                   if np.linalg.norm(pos[i] - pos[j]) < D + 2 * D)
+    assert n_pairs == expected
+
+
+def test_removed_spheres_leave_the_lists(law):
+    sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law)
+    sc.add_spheres([[0, 0, 0], [D - 1e-6, 0, 0], [2 * D - 2e-6, 0, 0]], radius=RADIUS, mass=MASS)
+    sc.run(steps=10)
+    sc.remove([1])
+    sc.run(steps=10)
+    assert list(sc.ids) == [0, 2]
+    assert len(sc.contacts()) == 0
+    assert sc.removed_reason[1] == L.REMOVED_BY_USER
+    assert math.isfinite(sc.kinetic_energy())

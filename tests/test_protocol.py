@@ -1,0 +1,110 @@
+"""The extraction protocol end to end on small runs: outputs, bookkeeping, determinism, regimes."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from tiltdem.config import RunConfig
+from tiltdem.errors import NumericalInstability
+from tiltdem.measure.regime import classify
+from tiltdem.protocol.experiment import SUMMARY_KEYS, Experiment, run_experiment
+
+SHORT = dict(scale=1, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.25, max_extractions=4,
+             snapshot_every=2)
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    result = run_experiment(RunConfig.build(**SHORT), out)
+    return result, out
+
+
+def test_run_folder(short_run):
+    result, out = short_run
+    summary = json.loads((out / "summary.json").read_text())
+    for key in SUMMARY_KEYS:
+        assert key in summary
+    assert summary["N0"] == 90 and summary["status"] == "completed"
+    assert summary["regime"] in ("none", "triggered", "instant")
+    assert summary["n_extractions"] == 4
+    assert summary["steps"] == round((0.2 + 0.2 + 0.1 + 4 * 0.25) / 4e-5)
+    with open(out / "extractions.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["n"]) for r in rows] == [0, 1, 2, 3, 4]
+    with h5py.File(out / "run.h5") as h5:
+        np.testing.assert_array_equal(h5["extractions/n"][:], [0, 1, 2, 3, 4])
+        np.testing.assert_allclose(h5["extractions/z_mean"][:], [float(r["z_mean"]) for r in rows], rtol=1e-15)
+        assert json.loads(h5.attrs["config"])["seed"] == 1
+        snaps = sorted(h5["snapshots"])
+        assert "n_00000" in snaps and "n_00002" in snaps and "n_00004" in snaps
+        s0, s4 = h5["snapshots/n_00000"], h5["snapshots/n_00004"]
+        assert s0["id"].shape[0] == 90 and s4["id"].shape[0] <= 86  # four spheres extracted
+        assert s4["position"].shape == (s4["id"].shape[0], 3)
+        assert len(h5["trace/t"]) == round(1.5 / 0.01)
+
+
+def test_bookkeeping(short_run):
+    result, _ = short_run
+    rows = result.rows
+    assert rows[0]["N_in"] == 90
+    extracted = [r["extracted_id"] for r in rows[1:]]
+    assert len(set(extracted)) == 4  # each sphere once
+    for prev, row in zip(rows, rows[1:]):
+        # N_in(n) counts the spheres inside just after extraction n, without the extracted one
+        assert row["N_in"] <= prev["N_active"] - 1
+        assert row["r"] == pytest.approx(row["N_out"] / row["N_in"])
+    # 4 intervals of 0.25 s at 0.5 m/s: each extracted sphere rose one diameter (0.08 s) and left
+    assert rows[-1]["N_active"] == 90 - 4 - sum(r["N_out"] for r in rows)
+    assert 0.0 < rows[0]["z_mean"] <= 6.0  # the short shake here compacts little; see the slow tests
+
+
+def test_same_config_same_result(short_run):
+    result, _ = short_run
+    again = run_experiment(RunConfig.build(**SHORT))
+    strip = lambda s: {k: v for k, v in s.items() if k != "wall_time"}  # noqa: E731
+    assert strip(again.summary) == strip(result.summary)
+    assert again.rows == result.rows
+    other = run_experiment(RunConfig.build(**{**SHORT, "seed": 2}))
+    assert [r["extracted_id"] for r in other.rows] != [r["extracted_id"] for r in result.rows]
+
+
+def test_instant_avalanche_at_steep_tilt(tmp_path):
+    cfg = RunConfig.build(scale=1, theta=60, settle_time=0.5, shake_time=0.0, rest_time=0.0, interval=0.5)
+    result = run_experiment(cfg, tmp_path)
+    s = result.summary
+    assert s["regime"] == "instant" and s["n_c"] == 0 and s["r_m"] > 0.8
+    assert s["n_extractions"] == 0  # stops at the end of the avalanche's interval
+    with h5py.File(tmp_path / "run.h5") as h5:
+        assert h5["snapshots/n_00000"].attrs["reason"] == "avalanche"
+
+
+def test_classify_rules():
+    # the worked example of experiment.md: z(68) = 4.297, r(69) = 0.50, r(70) = 1.0
+    n = list(range(71))
+    n_in = [846 - k for k in n]
+    n_out = [0] * 69 + [392, 777 - 392]
+    n_in[69], n_in[70] = 777, 777 - 392
+    z = [5.2] * 68 + [4.297, 3.0, 0.5]
+    out = classify(n, n_in, n_out, z)
+    assert (out.regime, out.n_c, out.n_s, out.z_c) == ("triggered", 70, 69, 4.297)
+    assert classify([0, 1], [10, 9], [0, 1], [5, 5]).regime == "none"
+    assert classify([0], [10], [9], [1.0], z_settle=5.1).z_c == 5.1
+
+
+def test_instability_stops_with_a_diagnostic(tmp_path):
+    # kn = 1e9 with dt at the limit of kn = 1e4 cannot be built: refused up front
+    with pytest.raises(Exception, match="dt"):
+        RunConfig.build(kn=1e9, dt=4e-5)
+    # a scene that does blow up (time step far beyond stability, bypassing the config check)
+    exp = Experiment(RunConfig.build(scale=1, settle_time=0.5))
+    exp.scene.fparams[0] = 2e-3
+    with pytest.raises(NumericalInstability, match="sphere"):
+        exp.run(tmp_path)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "failed" and "instability" in summary["error"]

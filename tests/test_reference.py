@@ -1,0 +1,120 @@
+"""The compiled force kernels against the slow NumPy reference (tests/reference.py).
+
+Random small configurations: spheres with random overlaps, velocities and spins, existing and fresh
+contacts (random springs on both sides of the Coulomb cone, previous normals tilted from the
+current ones), the floor and two plates (face, edge and corner contacts). Tolerance: 1e-12
+relative to the largest force, i.e. round-off of the different operation order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import reference
+from tiltdem.engine.forces import floor_forces, pair_forces, plate_forces
+
+from conftest import MASS, RADIUS
+
+
+def random_config(rng, n=7):
+    D = 2 * RADIUS
+    pos = np.zeros((n, 3))
+    pos[0] = (0.0, 0.0, RADIUS)
+    for k in range(1, n):  # each new sphere overlaps a random earlier one by up to 0.5 % of d
+        base = pos[rng.integers(k)]
+        d = rng.normal(size=3)
+        d[2] = 0.0
+        d /= np.linalg.norm(d)
+        pos[k] = base + d * D * (1 - rng.uniform(-0.002, 0.005))
+    pos[:, 2] = RADIUS - rng.uniform(-2e-4, 2e-4, size=n)  # some touch the floor, some not
+    vel = rng.normal(size=(n, 3)) * 0.05
+    omega = rng.normal(size=(n, 3)) * 5.0
+    radius = np.full(n, RADIUS)
+    return pos, vel, omega, radius
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_forces_match_reference(law, seed):
+    rng = np.random.default_rng(seed)
+    pos, vel, omega, radius = random_config(rng)
+    n = pos.shape[0]
+    coef = np.array([[c.kn, c.kt, c.cn, c.ct, c.mu] for c in (law.sphere, law.wall)])
+    dt = 4e-5
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    pair_state = {}
+    shear = np.zeros((len(pairs), 3))
+    normal = np.zeros((len(pairs), 3))
+    for k, (i, j) in enumerate(pairs):
+        d = pos[j] - pos[i]
+        if np.linalg.norm(d) <= 2 * RADIUS and rng.random() < 0.7:  # an existing contact
+            n_old = d / np.linalg.norm(d) + rng.normal(size=3) * 1e-3
+            n_old /= np.linalg.norm(n_old)
+            fs = rng.normal(size=3) * 10 ** rng.uniform(-5, -1)
+            pair_state[(i, j)] = (fs, n_old)
+            shear[k], normal[k] = fs, n_old
+    # plates: one whose face the leftmost sphere leans on, one whose corner touches sphere 1
+    xmin = pos[:, 0].min()
+    boxes = [(np.array([xmin - RADIUS - 0.01, -1.0, 0.0]), np.array([xmin - RADIUS + 1e-4, 1.0, 0.17 * 2 * RADIUS]),
+              np.array([0.02, 0.0, 0.0])),
+             (pos[1] + np.array([0.6, 0.6, 0.5]) * RADIUS, pos[1] + np.array([3.0, 3.0, 3.0]) * RADIUS, np.zeros(3))]
+    for lo, hi, _ in boxes:  # no centre inside a plate (the kernel's deep-penetration fallback)
+        assert not np.any(np.all((pos >= lo) & (pos <= hi), axis=1))
+    n_boxes = len(boxes)
+    plate_state = {}
+    plate_shear = np.zeros((n, n_boxes, 3))
+    plate_normal = np.zeros((n, n_boxes, 3))
+    for i in range(n):
+        for p, (lo, hi, _) in enumerate(boxes):
+            c = np.clip(pos[i], lo, hi)
+            d = pos[i] - c
+            if 0 < np.linalg.norm(d) <= RADIUS and rng.random() < 0.5:
+                n_old = d / np.linalg.norm(d) + rng.normal(size=3) * 1e-3
+                n_old /= np.linalg.norm(n_old)
+                fs = rng.normal(size=3) * 1e-3
+                plate_state[(i, p)] = (fs, n_old)
+                plate_shear[i, p], plate_normal[i, p] = fs, n_old
+    floor_state = {}
+    floor_shear = np.zeros((n, 3))
+    for i in range(n):
+        if rng.random() < 0.5:
+            floor_state[i] = floor_shear[i] = rng.normal(size=3) * 1e-3
+    floor_vel = np.array([0.03, -0.01, 0.0])
+
+    F_ref, T_ref, new_pairs, new_floor, new_plates = reference.forces(
+        pos, vel, omega, radius, pairs, pair_state, 0.0, floor_vel, floor_state, boxes, plate_state, coef, dt)
+    assert len(new_pairs) >= 4 and len(new_floor) >= 2 and len(new_plates) >= 1  # the cases are exercised
+
+    force = np.zeros((n, 3))
+    torque = np.zeros((n, 3))
+    pi = np.array([p[0] for p in pairs], dtype=np.int64)
+    pj = np.array([p[1] for p in pairs], dtype=np.int64)
+    pair_fn = np.zeros(len(pairs))
+    pair_ft = np.zeros((len(pairs), 3))
+    pair_forces(pos, vel, omega, radius, force, torque, pi, pj, len(pairs), shear, normal, pair_fn, pair_ft, coef, dt)
+    active = np.ones(n, dtype=np.int8)
+    floor_fn = np.zeros(n)
+    floor_ft = np.zeros((n, 3))
+    floor_forces(pos, vel, omega, radius, active, force, torque, 0.0, floor_vel, floor_shear, floor_fn, floor_ft,
+                 coef, dt)
+    box_lo = np.array([b[0] for b in boxes])
+    box_hi = np.array([b[1] for b in boxes])
+    box_vel = np.array([b[2] for b in boxes])
+    cand_s = np.repeat(np.arange(n), n_boxes)
+    cand_p = np.tile(np.arange(n_boxes), n)
+    plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel, cand_s, cand_p, n * n_boxes,
+                 plate_shear, plate_normal, np.zeros((n, n_boxes)), np.zeros((n, n_boxes, 3)), coef, dt)
+
+    scale_f = np.abs(F_ref).max()
+    scale_t = np.abs(T_ref).max()
+    np.testing.assert_allclose(force, F_ref, rtol=0, atol=1e-12 * scale_f)
+    np.testing.assert_allclose(torque, T_ref, rtol=0, atol=1e-12 * scale_t)
+    for k, key in enumerate(pairs):
+        if key in new_pairs:
+            np.testing.assert_allclose(shear[k], new_pairs[key][0], rtol=0, atol=1e-12 * scale_f)
+        else:
+            assert not shear[k].any()  # separated: the spring is erased
+    for i, fs in new_floor.items():
+        np.testing.assert_allclose(floor_shear[i], fs, rtol=0, atol=1e-12 * scale_f)
+    for (i, p), (fs, _) in new_plates.items():
+        np.testing.assert_allclose(plate_shear[i, p], fs, rtol=0, atol=1e-12 * scale_f)
