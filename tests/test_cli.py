@@ -75,3 +75,12 @@ def test_toml_errors(tmp_path, capsys):
     assert main(["run", str(unknown), "--quiet"]) == 2
     assert "tilt: unknown parameter" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "missing.toml"), "--quiet"]) == 2
+
+
+def test_parameters_page_is_in_sync():
+    from pathlib import Path
+
+    from tiltdem.config import parameters_markdown
+
+    page = Path(__file__).parents[1] / "docs" / "parameters.md"
+    assert parameters_markdown() in page.read_text(), "regenerate docs/parameters.md"

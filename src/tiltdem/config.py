@@ -181,3 +181,18 @@ def _config_error(exc: ValidationError) -> ConfigError:
         text = msg.removeprefix("Value error, ")
         return ConfigError("dt" if "dt" in text else "config", text)
     return ConfigError(name, f"got {value!r}: {msg}")
+
+
+def parameters_markdown() -> str:
+    """The table of docs/parameters.md, generated from the fields (a test keeps the file in sync)."""
+    lines = ["| name | default | allowed | meaning [unit] |", "|---|---|---|---|"]
+    for name, field in RunConfig.model_fields.items():
+        default = field.default
+        allowed = describe_range(name) if any(
+            getattr(m, a, None) is not None for m in field.metadata for a in ("gt", "ge", "lt", "le")) else ""
+        if not allowed and hasattr(field.annotation, "__args__") and all(
+                isinstance(a, str) for a in field.annotation.__args__):
+            allowed = " / ".join(f"`{a}`" for a in field.annotation.__args__)
+        allowed = allowed.removeprefix("must be ")
+        lines.append(f"| `{name}` | {default!r} | {allowed} | {field.description} |")
+    return "\n".join(lines) + "\n"

@@ -22,8 +22,10 @@ import math
 
 from numba import njit
 
+from ..numerics import KERNEL
 
-@njit(cache=True, error_model="numpy", inline="always")
+
+@njit(inline="always", **KERNEL)
 def rotate_shear(fsx, fsy, fsz, nox, noy, noz, nx, ny, nz, wsum_n, dt):
     """YADE's first-order rotation of the stored shear (ScGeom::rotate).
 
@@ -49,7 +51,7 @@ def rotate_shear(fsx, fsy, fsz, nox, noy, noz, nx, ny, nz, wsum_n, dt):
     return gx, gy, gz
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(inline="always", **KERNEL)
 def viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz, kn, kt, cn, ct, mu, dt):
     """One step of the law for a contact with overlap ``delta`` >= 0 [m].
 

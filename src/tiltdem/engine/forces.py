@@ -24,12 +24,14 @@ import math
 import numpy as np
 from numba import njit
 
+from ..numerics import KERNEL
+
 from ..contact.law import rotate_shear, viscoelastic_force
 
 KN, KT, CN, CT, MU = 0, 1, 2, 3, 4
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def pair_forces(pos, vel, omega, radius, force, torque,
                 pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt):
     """Add the sphere-sphere contact forces and torques of the pair list to force, torque.
@@ -141,7 +143,7 @@ def pair_forces(pos, vel, omega, radius, force, torque,
         torque[i, 2] += tiz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(inline="always", **KERNEL)
 def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz,
              vx, vy, vz, wx, wy, wz, kn, kt, cn, ct, mu, dt):
     """A wall (body 1: velocity wv, no spin) touching a sphere (body 2: velocity v, spin w).
@@ -168,7 +170,7 @@ def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz
     return fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def floor_forces(pos, vel, omega, radius, active, force, torque, floor_z, floor_vel,
                  floor_shear, floor_fn, floor_ft, coef, dt):
     """Add the floor's (plane z = floor_z, moving with floor_vel) contact forces on every active sphere.
@@ -202,7 +204,7 @@ def floor_forces(pos, vel, omega, radius, active, force, torque, floor_z, floor_
         torque[i, 2] += tz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel,
                  cand_s, cand_p, n_cand, plate_shear, plate_normal, plate_fn, plate_ft, coef, dt):
     """Add the contact forces of the plates (axis-aligned boxes) on the candidate spheres.

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 from numba import njit
 
+from ..numerics import KERNEL
 
-@njit(cache=True, error_model="numpy")
+
+@njit(**KERNEL)
 def damped(a, v, lam, dt):
     """Acceleration a after Cundall damping lambda, given the velocity v (scalars)."""
     if lam == 0.0:
@@ -28,7 +30,7 @@ def damped(a, v, lam, dt):
     return a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def leapfrog(pos, vel, omega, force, torque, mass, inertia, active, imposed, gravity, dt, cundall,
              vmax, pos_at_build):
     """Advance every active sphere by one step (the run loop fuses this with the floor contact).

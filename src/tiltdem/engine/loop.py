@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..numerics import KERNEL
+
 from .forces import floor_forces, pair_forces, plate_forces
 from .integrate import leapfrog
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
@@ -39,7 +41,7 @@ OK, UNSTABLE, PAIRS_FULL = 0, 1, 2
 KEPT, EXTRACTED, MIGRATED, REMOVED_BY_USER = 0, 1, 2, 3
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def container_velocity(t, motion, out):
     """Container velocity [m/s] at time t into ``out`` (3)."""
     if motion[4] <= t < motion[5]:
@@ -51,7 +53,7 @@ def container_velocity(t, motion, out):
             out[k] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def kinetic_energy(vel, omega, mass, inertia, active):
     """Translational plus rotational kinetic energy [J] of the active spheres."""
     e = 0.0
@@ -62,7 +64,7 @@ def kinetic_energy(vel, omega, mass, inertia, active):
     return e
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def remove_spheres(pos, active, imposed, remove_above, kill_box, removed_step, removed_reason, step):
     """Remove spheres above their removal height (extracted) or outside the removal box (migrated).
 
@@ -87,7 +89,7 @@ def remove_spheres(pos, active, imposed, remove_above, kill_box, removed_step, r
     return removed
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def rebuild(pos, radius, active, pos_at_build, skin,
             pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft, tmp_i, tmp_j, tmp_shear, tmp_normal,
             box_lo, box_hi, cand_s, cand_p, counters):
@@ -115,7 +117,7 @@ def rebuild(pos, radius, active, pos_at_build, skin,
     return True, n_new
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
               pos, vel, omega, radius, mass, inertia, active, imposed, remove_above,
               removed_step, removed_reason, force, torque, pos_at_build,

@@ -15,8 +15,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..numerics import KERNEL
 
-@njit(cache=True, error_model="numpy")
+
+@njit(**KERNEL)
 def _cell_grid(pos, active, cell_size, max_cells):
     """Bounding box of the active spheres and a grid of cubic cells of at least ``cell_size``."""
     n = pos.shape[0]
@@ -45,7 +47,7 @@ def _cell_grid(pos, active, cell_size, max_cells):
     return lo, dims, size
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def build_pair_list(pos, radius, active, skin, out_i, out_j):
     """Write every pair (i < j) of active spheres whose gap is below ``skin`` into out_i, out_j.
 
@@ -137,7 +139,7 @@ def build_pair_list(pos, radius, active, skin, out_i, out_j):
     return n_pairs
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def carry_history(old_i, old_j, old_shear, old_normal, n_old, new_i, new_j, new_shear, new_normal, n_new):
     """Copy each pair's spring and previous normal from the old sorted list to the new one.
 
@@ -159,7 +161,7 @@ def carry_history(old_i, old_j, old_shear, old_normal, n_old, new_i, new_j, new_
                 new_normal[b, k] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL)
 def build_plate_candidates(pos, radius, active, box_lo, box_hi, skin, out_s, out_p):
     """Every (sphere, plate) with gap below ``skin``, sphere-major order. Returns the count.
 

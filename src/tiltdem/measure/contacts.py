@@ -13,8 +13,10 @@ import math
 import numpy as np
 from numba import njit
 
+from ..numerics import KERNEL
 
-@njit(cache=True, error_model="numpy")
+
+@njit(**KERNEL)
 def lateral_fields(pos, radius, active, pair_i, pair_j, n_pairs, box_lo, box_hi, cand_s, cand_p, n_cand,
                    kn_sphere, kn_wall, threshold):
     """Return (z, E, n_fence) per sphere: lateral contact count, elastic energy [J], fence contacts."""

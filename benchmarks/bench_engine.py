@@ -1,0 +1,89 @@
+"""Particle-steps per second on the settled 846-sphere monolayer: tiltdem against YADE, side by side.
+
+    python benchmarks/bench_engine.py [--scale 3] [--steps 10000] [--repeat 2] [--no-yade] [--memory]
+
+Both codes settle the same lattice (scale s, theta = 20 deg, default contact parameters, dt = 4e-5 s)
+for 1 s, then time ``--steps`` steps with one thread. The measurements alternate (tiltdem, YADE,
+tiltdem, ...) so that both see the same machine load; the ratio uses the best of each. YADE runs
+as ``yade -j1 -n -x benchmarks/yade_monolayer.py`` (Debian package ``yade``, 2023.02a).
+``--memory`` also runs the 2370-sphere protocol for a short while in a fresh process and reports its
+peak resident memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def tiltdem_rate(scale: int, settle_steps: int, steps: int) -> float:
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    from tiltdem.config import RunConfig
+    from tiltdem.protocol.experiment import build_scene
+
+    cfg = RunConfig.build(scale=scale)
+    scene, _ = build_scene(cfg)
+    scene.run(steps=settle_steps)
+    t0 = time.perf_counter()
+    scene.run(steps=steps)
+    return scene.n_spheres * steps / (time.perf_counter() - t0)
+
+
+def yade_rate(scale: int, settle_steps: int, steps: int, dt: float) -> float:
+    cmd = ["yade", "-j1", "-n", "-x", str(HERE / "yade_monolayer.py"), str(scale), str(settle_steps), str(steps),
+           repr(dt)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    return float(re.search(r"RESULT (\S+)", out).group(1))
+
+
+def peak_memory_mb(scale: int) -> float:
+    code = ("import resource; from tiltdem.config import RunConfig; from tiltdem.protocol.experiment import "
+            "run_experiment; import tempfile;\n"
+            f"cfg = RunConfig.build(scale={scale}, settle_time=0.3, shake_time=0.3, rest_time=0.1, interval=0.3, "
+            "max_extractions=3)\n"
+            "run_experiment(cfg, tempfile.mkdtemp())\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scale", type=int, default=3)
+    p.add_argument("--steps", type=int, default=10000)
+    p.add_argument("--settle-steps", type=int, default=25000)
+    p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--no-yade", action="store_true")
+    p.add_argument("--memory", action="store_true")
+    a = p.parse_args()
+    dt = 4e-5
+    have_yade = not a.no_yade and shutil.which("yade") is not None
+    tiltdem_rate(1, 10, 10)  # compile (or load the cache) outside the timing
+    ours, theirs = [], []
+    for _ in range(a.repeat):
+        ours.append(tiltdem_rate(a.scale, a.settle_steps, a.steps))
+        print(f"tiltdem: {ours[-1] / 1e6:.2f} M particle-steps/s", flush=True)
+        if have_yade:
+            theirs.append(yade_rate(a.scale, a.settle_steps, a.steps, dt))
+            print(f"YADE:    {theirs[-1] / 1e6:.2f} M particle-steps/s", flush=True)
+    print(f"\nbest of {a.repeat}, N = settled scale-{a.scale} monolayer, dt = {dt}, one thread each")
+    print(f"tiltdem {max(ours) / 1e6:.2f} M particle-steps/s")
+    if theirs:
+        print(f"YADE    {max(theirs) / 1e6:.2f} M particle-steps/s")
+        print(f"ratio   {max(ours) / max(theirs):.2f}x")
+    elif not a.no_yade:
+        print("YADE not found (apt-get install yade): no ratio")
+    if a.memory:
+        print(f"peak memory, 2370-sphere protocol (short): {peak_memory_mb(5):.0f} MB")
+
+
+if __name__ == "__main__":
+    main()
