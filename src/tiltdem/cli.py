@@ -105,7 +105,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 class _ProgressBar:
-    """tqdm bar over simulated time; the total assumes the model's n_c until the run goes past it."""
+    """tqdm bar over simulated time. Without --max-extractions the total assumes the model's n_c
+    (z0 = 5.22, z_c = 4.27) and grows when the run goes past it."""
 
     def __init__(self, cfg):
         from tqdm import tqdm
@@ -114,28 +115,32 @@ class _ProgressBar:
         self.t_stages = cfg.settle_time + cfg.shake_time + cfg.rest_time
         n0 = cfg.n0
         n_est = math.log(4.27 / 5.22) / math.log(1.0 - 2.0 / n0) if n0 > 2 else 1.0
-        self.n_est = int(math.ceil(n_est)) if cfg.max_extractions is None else cfg.max_extractions
+        self.fixed = cfg.max_extractions is not None
+        self.n_est = cfg.max_extractions if self.fixed else int(math.ceil(n_est))
         self.bar = tqdm(total=self._total(self.n_est), unit="s", unit_scale=False, dynamic_ncols=True,
-                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}] {postfix}")
+                        bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s sim "
+                                   "[{elapsed}<{remaining}{postfix}]")
         self.t_last = 0.0
         self.w0 = time.perf_counter()
-        self.step0 = 0
 
     def _total(self, n: int) -> float:
         return self.t_stages + self.cfg.interval * n
 
     def update(self, info: dict) -> None:
         t, n = info["t"], info["n"]
-        if n >= self.n_est:
+        if n >= self.n_est and not self.fixed:
             self.n_est = n + max(1, n // 10)
             self.bar.total = self._total(self.n_est)
         self.bar.update(t - self.t_last)
         self.t_last = t
         rate = info["step"] / max(time.perf_counter() - self.w0, 1e-9)
         self.bar.set_description(f"{info['stage']:>7} n={n}", refresh=False)
-        self.bar.set_postfix_str(f"{rate:,.0f} steps/s", refresh=False)
+        eta = "" if self.fixed else f", ETA assumes n_c ~ {self.n_est}"
+        self.bar.set_postfix_str(f"{rate:,.0f} steps/s{eta}", refresh=False)
 
     def close(self) -> None:
+        self.bar.total = self.bar.n  # the run is over, whatever the estimate said
+        self.bar.refresh()
         self.bar.close()
 
 
