@@ -117,3 +117,14 @@ def test_removed_spheres_leave_the_lists(law):
     assert len(sc.contacts()) == 0
     assert sc.removed_reason[1] == L.REMOVED_BY_USER
     assert math.isfinite(sc.kinetic_energy())
+
+
+def test_deep_penetration_pushes_out_through_the_nearest_face(law):
+    sc = Scene(dt=1e-6, gravity=(0, 0, 0), contact=law)
+    sc.add_spheres([[0.0, 0.0, 0.0095]], radius=RADIUS, mass=MASS)  # centre inside, near the top face
+    sc.add_plate((-0.05, -0.05, -0.05), (0.05, 0.05, 0.01))
+    sc.run(steps=1)
+    c = sc.contacts()
+    assert sc.vel[0, 2] > 0 and abs(sc.vel[0, 0]) < 1e-12 and abs(sc.vel[0, 1]) < 1e-12
+    assert len(c) == 1 and c.overlap[0] == pytest.approx(RADIUS + 0.0005, abs=1e-6)
+    np.testing.assert_array_equal(c.normal[0], [0.0, 0.0, 1.0])

@@ -236,21 +236,20 @@ def plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel
             ny = dy / dist
             nz = dz / dist
         else:
-            # centre inside the box (deep penetration, should not happen): nearest face
-            dist = 0.0
+            # centre inside the box (deep penetration, should not happen): out through the nearest face
             best = np.inf
-            nx = 0.0
-            ny = 0.0
-            nz = 0.0
+            axis = 0
+            sign = 1.0
             for k in range(3):
                 lo_gap = pos[i, k] - box_lo[p, k]
                 hi_gap = box_hi[p, k] - pos[i, k]
                 if lo_gap < best:
-                    best = lo_gap
-                    nx, ny, nz = (-1.0 if k == 0 else 0.0), (-1.0 if k == 1 else 0.0), (-1.0 if k == 2 else 0.0)
+                    best, axis, sign = lo_gap, k, -1.0
                 if hi_gap < best:
-                    best = hi_gap
-                    nx, ny, nz = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
+                    best, axis, sign = hi_gap, k, 1.0
+            nx = sign if axis == 0 else 0.0
+            ny = sign if axis == 1 else 0.0
+            nz = sign if axis == 2 else 0.0
             dist = -best
         delta = r - dist
         fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz = wall_law(

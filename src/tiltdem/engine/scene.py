@@ -355,9 +355,17 @@ class Scene:
             closest = np.clip(self.pos, self.box_lo[p], self.box_hi[p])
             d = self.pos - closest
             dist = np.linalg.norm(d, axis=1)
+            normal = d / np.where(dist > 0, dist, 1.0)[:, None]
+            inside = np.flatnonzero(dist == 0)
+            if inside.size:  # centre inside the box: out through the nearest face, as the kernel
+                gaps = np.hstack([self.pos[inside] - self.box_lo[p], self.box_hi[p] - self.pos[inside]])
+                face = gaps.argmin(axis=1)
+                normal[inside] = 0.0
+                normal[inside, face % 3] = np.where(face < 3, -1.0, 1.0)
+                dist[inside] = -gaps.min(axis=1)
             delta = self.radius - dist
-            k = np.flatnonzero((delta >= 0) & (self.active == 1) & (dist > 0))
-            rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], d[k] / dist[k, None],
+            k = np.flatnonzero((delta >= 0) & (self.active == 1))
+            rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], normal[k],
                          self.plate_fn[k, p], self.plate_ft[k, p]))
         if not rows:
             e = np.zeros(0)
