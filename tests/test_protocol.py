@@ -108,3 +108,11 @@ def test_instability_stops_with_a_diagnostic(tmp_path):
         exp.run(tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "failed" and "instability" in summary["error"]
+
+
+def test_migration_ratio_never_exceeds_one(tmp_path):
+    # a steep, fast collapse: many spheres sit in the margin outside the fence when it is counted
+    cfg = RunConfig.build(scale=2, theta=45, settle_time=0.3, shake_time=0.0, rest_time=0.0, interval=0.5)
+    rows = run_experiment(cfg).rows
+    assert all(0.0 <= r["r"] <= 1.0 for r in rows)
+    assert sum(r["N_out"] for r in rows) > 100

@@ -6,8 +6,9 @@ the protocol of experiment.md and writes the run folder. Time line (defaults):
     0 s ─ settle ─ 1 s ─ shake ─ 3 s ─ rest ─ 4 s ─ extraction 1 ─ 7 s ─ extraction 2 ─ ...
 
 Measurements after each extraction n (n = 0 is the initial stage) are taken at the end of its
-interval: z_mean and E over the spheres inside; N_in(n) is counted just after the extraction, N_out(n)
-is the number of spheres that migrated out during the interval.
+interval: z_mean and E over the spheres inside the footprint; N_in(n) is counted just after the
+extraction (every sphere not yet migrated, see ``n_in_system``), N_out(n) is the number of spheres
+that migrated out during the interval.
 """
 
 from __future__ import annotations
@@ -90,6 +91,12 @@ class Experiment:
 
         self.scene.run(steps=steps, chunk=self._chunk, callback=tick)
 
+    def n_in_system(self) -> int:
+        """N_in: spheres not (yet) migrated and not being extracted: inside the footprint or within
+        the one-diameter margin around it. Counting the margin too keeps r = N_out/N_in <= 1."""
+        sc = self.scene
+        return int(((sc.active == 1) & (sc.imposed == 0)).sum())
+
     def inside_ids(self) -> np.ndarray:
         """Ids of the spheres in the scene whose centre lies within the fence's footprint."""
         sc = self.scene
@@ -164,8 +171,9 @@ class Experiment:
                 step_start = sc.step
                 sc.impose_velocity(chosen, (0.0, 0.0, cfg.extraction_speed),
                                    remove_above=cfg.radius + cfg.diameter)
+                n_in = self.n_in_system()  # just after the extraction, without the extracted sphere
                 self._advance(cfg.interval, "extract", n)
-                self._add_row(self._measure(n, int(candidates.size) - 1, step_start, chosen))
+                self._add_row(self._measure(n, n_in, step_start, chosen))
         except KeyboardInterrupt:
             status = "interrupted"
         except Exception as exc:  # recorded in the summary, then re-raised
