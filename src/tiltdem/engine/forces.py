@@ -36,111 +36,80 @@ def pair_forces(pos, vel, omega, radius, force, torque,
                 pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt):
     """Add the sphere-sphere contact forces and torques of the pair list to force, torque.
 
-    The list holds active spheres only (every removal triggers a rebuild) and is sorted by i, so
-    sphere i's data stay in registers along its row and its force is written once per row.
+    The list holds active spheres only (every removal triggers a rebuild). A fresh contact has a
+    zero spring and a zero previous normal, which the rotation leaves zero.
     """
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]
     ct = coef[0, CT]
     mu = coef[0, MU]
-    k = 0
-    while k < n_pairs:
+    for k in range(n_pairs):
         i = pair_i[k]
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        zi = pos[i, 2]
-        ri = radius[i]
-        vix = vel[i, 0]
-        viy = vel[i, 1]
-        viz = vel[i, 2]
-        wix = omega[i, 0]
-        wiy = omega[i, 1]
-        wiz = omega[i, 2]
-        fix = 0.0
-        fiy = 0.0
-        fiz = 0.0
-        tix = 0.0
-        tiy = 0.0
-        tiz = 0.0
-        while k < n_pairs and pair_i[k] == i:
-            j = pair_j[k]
-            dx = pos[j, 0] - xi
-            dy = pos[j, 1] - yi
-            dz = pos[j, 2] - zi
-            rsum = ri + radius[j]
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 > rsum * rsum:
-                # no contact (delta < 0): the interaction, if there was one, is erased
-                if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
-                    for q in range(3):
-                        pair_shear[k, q] = 0.0
-                        pair_normal[k, q] = 0.0
-                        pair_ft[k, q] = 0.0
-                    pair_fn[k] = 0.0
-                k += 1
-                continue
-            dist = math.sqrt(r2)
-            inv = 1.0 / dist
-            nx = dx * inv
-            ny = dy * inv
-            nz = dz * inv
-            delta = rsum - dist
-            a1 = ri - 0.5 * delta  # branch c1 = a1 n
-            a2 = -(radius[j] - 0.5 * delta)  # branch c2 = a2 n
-            wjx = omega[j, 0]
-            wjy = omega[j, 1]
-            wjz = omega[j, 2]
-            # relative velocity of i w.r.t. j at the contact point: (v_i + w_i x c1) - (v_j + w_j x c2)
-            vx = (vix + a1 * (wiy * nz - wiz * ny)) - (vel[j, 0] + a2 * (wjy * nz - wjz * ny))
-            vy = (viy + a1 * (wiz * nx - wix * nz)) - (vel[j, 1] + a2 * (wjz * nx - wjx * nz))
-            vz = (viz + a1 * (wix * ny - wiy * nx)) - (vel[j, 2] + a2 * (wjx * ny - wjy * nx))
-            # turn the stored spring with the contact; a fresh contact has a zero spring (and a
-            # zero previous normal), which the rotation leaves zero
-            nox = pair_normal[k, 0]
-            noy = pair_normal[k, 1]
-            noz = pair_normal[k, 2]
-            wsum_n = nox * (wix + wjx) + noy * (wiy + wjy) + noz * (wiz + wjz)
-            fsx, fsy, fsz = rotate_shear(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
-                                         nox, noy, noz, nx, ny, nz, wsum_n, dt)
-            fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
-                                                                  kn, kt, cn, ct, mu, dt)
-            pair_shear[k, 0] = fsx
-            pair_shear[k, 1] = fsy
-            pair_shear[k, 2] = fsz
-            pair_normal[k, 0] = nx
-            pair_normal[k, 1] = ny
-            pair_normal[k, 2] = nz
-            pair_fn[k] = fn
-            pair_ft[k, 0] = ftx
-            pair_ft[k, 1] = fty
-            pair_ft[k, 2] = ftz
-            fx = fn * nx + ftx
-            fy = fn * ny + fty
-            fz = fn * nz + ftz
-            force[j, 0] += fx
-            force[j, 1] += fy
-            force[j, 2] += fz
-            fix -= fx
-            fiy -= fy
-            fiz -= fz
-            # T_i = -c1 x F = -a1 (n x F);  T_j = c2 x F = a2 (n x F)
-            cx = ny * fz - nz * fy
-            cy = nz * fx - nx * fz
-            cz = nx * fy - ny * fx
-            tix -= a1 * cx
-            tiy -= a1 * cy
-            tiz -= a1 * cz
-            torque[j, 0] += a2 * cx
-            torque[j, 1] += a2 * cy
-            torque[j, 2] += a2 * cz
-            k += 1
-        force[i, 0] += fix
-        force[i, 1] += fiy
-        force[i, 2] += fiz
-        torque[i, 0] += tix
-        torque[i, 1] += tiy
-        torque[i, 2] += tiz
+        j = pair_j[k]
+        dx = pos[j, 0] - pos[i, 0]
+        dy = pos[j, 1] - pos[i, 1]
+        dz = pos[j, 2] - pos[i, 2]
+        rsum = radius[i] + radius[j]
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 > rsum * rsum:
+            # no contact (delta < 0): the interaction, if there was one, is erased
+            if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
+                for q in range(3):
+                    pair_shear[k, q] = 0.0
+                    pair_normal[k, q] = 0.0
+                    pair_ft[k, q] = 0.0
+                pair_fn[k] = 0.0
+            continue
+        dist = math.sqrt(r2)
+        inv = 1.0 / dist
+        nx = dx * inv
+        ny = dy * inv
+        nz = dz * inv
+        delta = rsum - dist
+        a1 = radius[i] - 0.5 * delta  # branch c1 = a1 n
+        a2 = -(radius[j] - 0.5 * delta)  # branch c2 = a2 n
+        # relative velocity of i w.r.t. j at the contact point: (v_i + w_i x c1) - (v_j + w_j x c2)
+        vx = (vel[i, 0] + a1 * (omega[i, 1] * nz - omega[i, 2] * ny)) - (vel[j, 0] + a2 * (omega[j, 1] * nz - omega[j, 2] * ny))
+        vy = (vel[i, 1] + a1 * (omega[i, 2] * nx - omega[i, 0] * nz)) - (vel[j, 1] + a2 * (omega[j, 2] * nx - omega[j, 0] * nz))
+        vz = (vel[i, 2] + a1 * (omega[i, 0] * ny - omega[i, 1] * nx)) - (vel[j, 2] + a2 * (omega[j, 0] * ny - omega[j, 1] * nx))
+        nox = pair_normal[k, 0]
+        noy = pair_normal[k, 1]
+        noz = pair_normal[k, 2]
+        wsum_n = nox * (omega[i, 0] + omega[j, 0]) + noy * (omega[i, 1] + omega[j, 1]) + noz * (omega[i, 2] + omega[j, 2])
+        fsx, fsy, fsz = rotate_shear(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
+                                     nox, noy, noz, nx, ny, nz, wsum_n, dt)
+        fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
+                                                              kn, kt, cn, ct, mu, dt)
+        pair_shear[k, 0] = fsx
+        pair_shear[k, 1] = fsy
+        pair_shear[k, 2] = fsz
+        pair_normal[k, 0] = nx
+        pair_normal[k, 1] = ny
+        pair_normal[k, 2] = nz
+        pair_fn[k] = fn
+        pair_ft[k, 0] = ftx
+        pair_ft[k, 1] = fty
+        pair_ft[k, 2] = ftz
+        fx = fn * nx + ftx
+        fy = fn * ny + fty
+        fz = fn * nz + ftz
+        force[j, 0] += fx
+        force[j, 1] += fy
+        force[j, 2] += fz
+        force[i, 0] -= fx
+        force[i, 1] -= fy
+        force[i, 2] -= fz
+        # T_i = -c1 x F = -a1 (n x F);  T_j = c2 x F = a2 (n x F)
+        cx = ny * fz - nz * fy
+        cy = nz * fx - nx * fz
+        cz = nx * fy - ny * fx
+        torque[i, 0] -= a1 * cx
+        torque[i, 1] -= a1 * cy
+        torque[i, 2] -= a1 * cz
+        torque[j, 0] += a2 * cx
+        torque[j, 1] += a2 * cy
+        torque[j, 2] += a2 * cz
 
 
 @njit(inline="always", **KERNEL)
