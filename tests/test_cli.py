@@ -84,3 +84,31 @@ def test_parameters_page_is_in_sync():
 
     page = Path(__file__).parents[1] / "docs" / "parameters.md"
     assert parameters_markdown() in page.read_text(), "regenerate docs/parameters.md"
+
+
+def test_ctrl_c_keeps_what_was_done(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "r"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltdem.cli", "run", "--interval", "0.2", "--out", str(out),
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait for the first extraction rows
+        csv_file = out / "extractions.csv"
+        if csv_file.exists() and len(csv_file.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "interrupted" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    rows = (out / "extractions.csv").read_text().splitlines()
+    assert len(rows) >= 3
+    import h5py
+    with h5py.File(out / "run.h5") as h5:  # readable, with the same rows
+        assert len(h5["extractions/n"]) == len(rows) - 1

@@ -70,7 +70,7 @@ class Experiment:
         self.rows: list[dict[str, Any]] = []
         self.writer = None
         self.snapshots_kept: list[dict[str, Any]] = []
-        self._recent: deque[dict[str, Any]] = deque(maxlen=max(config.snapshots_before_avalanche, 0) or None)
+        self._recent: deque[dict[str, Any]] = deque(maxlen=max(1, config.snapshots_before_avalanche))
         self._trace_every = max(1, int(round(config.trace_interval / config.dt)))
         self._chunk = max(1, int(round(0.1 / config.dt)))
         self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
