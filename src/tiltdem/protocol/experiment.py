@@ -111,7 +111,7 @@ class Experiment:
         n_out = int(migrated.sum())
         plate_fn = sc.plate_fn[sc.active == 1]
         row = {
-            "n": n, "t": sc.time, "N_in": n_in, "N_out": n_out, "r": migration_ratio(n_out, n_in),
+            "n": n, "t": round(sc.time, 9), "N_in": n_in, "N_out": n_out, "r": migration_ratio(n_out, n_in),
             "z_mean": float(z[inside].mean()) if inside.size else math.nan,
             "E_elastic": float(e[inside].sum()), "E_kinetic": sc.kinetic_energy(), "extracted_id": extracted,
             "N_active": int(sc.active.sum()), "F_floor": float(sc.floor_fn[sc.active == 1].sum()),
