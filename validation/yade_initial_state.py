@@ -2,6 +2,8 @@
 
     yade -j1 -n -x validation/yade_initial_state.py SCALE THETA OUT.json
 
+(``tests/yade/initial_state_s1.json`` was made with SCALE = 1, THETA = 20.)
+
 Same lattice, fence (four fixed boxes, top edge 0.17 d), floor (Wall, axis 2, tilted gravity),
 contact parameters (ViscElMat explicit branch, material values doubled so that the contact values are
 kn = 1e4, ks = 5e3, cn = 0.93556, cs = 0.32639 for every contact, walls included, as tiltdem with
@@ -72,6 +74,10 @@ for i in O.interactions:
     for me, other in ((i.id1, i.id2), (i.id2, i.id1)):
         if me in z and (other in z or other in fence):
             z[me] += 1
-json.dump({"z": [z[b] for b in spheres], "pos": [list(O.bodies[b].state.pos) for b in spheres]},
-          open(out_path, "w"))
+from yade.config import version  # noqa: E402
+
+json.dump({"generator": "validation/yade_initial_state.py", "yade": version, "scale": scale, "theta": theta_deg,
+           "dt": dt, "time": O.time, "note": "positions and lateral z_i at the end of settle + shake + rest",
+           "z": [z[b] for b in spheres], "pos": [list(O.bodies[b].state.pos) for b in spheres]},
+          open(out_path, "w"), indent=1)
 print("WROTE", out_path)
