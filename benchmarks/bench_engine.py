@@ -1,6 +1,6 @@
 """Particle-steps per second on the settled 846-sphere monolayer: tiltdem against YADE, side by side.
 
-    python benchmarks/bench_engine.py [--scale 3] [--steps 10000] [--repeat 2] [--no-yade] [--memory]
+    python benchmarks/bench_engine.py [--scale 3] [--steps 10000] [--repeat 2] [--no-yade] [--memory] [--scaling]
 
 Both codes settle the same lattice (scale s, theta = 20 deg, default contact parameters, dt = 4e-5 s)
 for 1 s, then time ``--steps`` steps with one thread. The measurements alternate (tiltdem, YADE,
@@ -63,6 +63,7 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=2)
     p.add_argument("--no-yade", action="store_true")
     p.add_argument("--memory", action="store_true")
+    p.add_argument("--scaling", action="store_true", help="tiltdem alone at scales 1..5 (linear in N?)")
     a = p.parse_args()
     dt = 4e-5
     have_yade = not a.no_yade and shutil.which("yade") is not None
@@ -81,6 +82,11 @@ def main() -> None:
         print(f"ratio   {max(ours) / max(theirs):.2f}x")
     elif not a.no_yade:
         print("YADE not found (apt-get install yade): no ratio")
+    if a.scaling:
+        print("\nscaling (tiltdem, settled lattice, 2000 steps after 0.4 s): a flat rate means cost linear in N")
+        for scale in range(1, 6):
+            rate = tiltdem_rate(scale, 10000, 2000)
+            print(f"  scale {scale} (N0 = {6 * scale * (16 * scale - 1)}): {rate / 1e6:.2f} M particle-steps/s")
     if a.memory:
         print(f"peak memory, 2370-sphere protocol (short): {peak_memory_mb(5):.0f} MB")
 

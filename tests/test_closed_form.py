@@ -243,3 +243,24 @@ def test_fence_top_edge_distance(law):
     edge = c.normal[c.kind == 2][0]
     # contact-law.md: n = (0.7513, 0.6600) in (y, z) from the edge to the centre
     np.testing.assert_allclose(edge, [0.0, 0.7513, 0.6600], atol=2e-4)
+
+
+def test_sphere_rolls_over_the_fence_top_edge(law):
+    # a sphere rolling downhill at 1 m/s meets a plate of height 0.17 d: it climbs the top edge
+    # (contact with the edge line, not the face) and leaves over it; a slow one is held
+    theta = math.radians(20)
+    g = (0, -9.8 * math.sin(theta), -9.8 * math.cos(theta))
+    h = 0.17 * D
+    a = math.sqrt(D * h - h * h)
+    outcomes = []
+    for speed in (1.0, 0.05):
+        sc = Scene(dt=4e-5, gravity=g, contact=law)
+        sc.add_spheres([[0, a + 0.001, RADIUS]], radius=RADIUS, mass=MASS, velocities=[[0, -speed, 0]],
+                       spins=[[speed / RADIUS, 0, 0]])
+        sc.add_floor(0.0)
+        sc.add_plate((-0.1, -0.004, 0.0), (0.1, 0.0, h))
+        sc.run(time=0.5)
+        outcomes.append(sc.positions[0, 1])
+    fast, slow = outcomes
+    assert fast < -0.004 - RADIUS  # beyond the plate
+    assert slow > 0.0  # still uphill of the inner face
