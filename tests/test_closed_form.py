@@ -10,11 +10,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import MASS, RADIUS
 
 from tiltdem import ContactLaw, Scene
 from tiltdem.contact.law import viscoelastic_force
-
-from conftest import MASS, RADIUS
 
 D = 2 * RADIUS
 

@@ -3,11 +3,16 @@
 import math
 
 import pytest
-
-from tiltdem.contact.parameters import (ContactLaw, cn_classic, cn_clamped_exact, damping_ratio,
-                                        restitution_clamped, restitution_classic)
-
 from conftest import MASS
+
+from tiltdem.contact.parameters import (
+    ContactLaw,
+    cn_clamped_exact,
+    cn_classic,
+    damping_ratio,
+    restitution_clamped,
+    restitution_classic,
+)
 
 
 def test_spec_values(law):

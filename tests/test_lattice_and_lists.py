@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import MASS, RADIUS
 
 from tiltdem import Scene
 from tiltdem.config import RunConfig
@@ -13,8 +14,6 @@ from tiltdem.engine import loop as L
 from tiltdem.geometry.lattice import edge_offset, fence_for, hexagonal_lattice, n_spheres
 from tiltdem.measure.contacts import scene_fields
 from tiltdem.protocol.experiment import build_scene
-
-from conftest import MASS, RADIUS
 
 D = 2 * RADIUS
 

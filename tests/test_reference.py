@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 import reference
-from tiltdem.engine.forces import floor_forces, pair_forces, plate_forces
+from conftest import RADIUS
 
-from conftest import MASS, RADIUS
+from tiltdem.engine.forces import floor_forces, pair_forces, plate_forces
 
 
 def random_config(rng, n=7):

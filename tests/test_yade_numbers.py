@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MASS, RADIUS
 
 from tiltdem import ContactCoefficients, ContactLaw, Scene
-
-from conftest import MASS, RADIUS
 
 
 def yade_explicit(kn=1e4, ks=5e3, cn=0.8636, cs=0.4318, wall_m_eff=MASS / 2):

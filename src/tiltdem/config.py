@@ -62,8 +62,10 @@ class RunConfig(BaseModel):
     shake_period: float = Field(1.0, gt=0.0, le=1e4, description="shake period T [s]")
     rest_time: float = Field(1.0, ge=0.0, le=1e4, description="rest after the shake [s]")
     interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions [s]")
-    extraction_speed: float = Field(0.5, gt=0.0, le=100.0, description="imposed speed of an extracted sphere, normal to the floor [m/s]")
-    max_extractions: int | None = Field(None, ge=0, description="stop after this many extractions (None: until the avalanche or empty)")
+    extraction_speed: float = Field(0.5, gt=0.0, le=100.0,
+                                    description="imposed speed of an extracted sphere, normal to the floor [m/s]")
+    max_extractions: int | None = Field(None, ge=0,
+                                        description="stop after this many extractions (None: until the avalanche or empty)")
     avalanche_threshold: float = Field(0.8, gt=0.0, le=1.0, description="r(n) above which an interval is an avalanche [-]")
     stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval")
     contact_threshold: float = Field(0.0, ge=0.0, le=1e-3, description="overlap above which a contact counts in z [m]")

@@ -24,9 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..numerics import KERNEL
-
 from ..contact.law import rotate_shear, viscoelastic_force
+from ..numerics import KERNEL
 
 KN, KT, CN, CT, MU = 0, 1, 2, 3, 4
 

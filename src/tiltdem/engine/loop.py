@@ -24,7 +24,6 @@ import numpy as np
 from numba import njit
 
 from ..numerics import KERNEL
-
 from .forces import floor_forces, pair_forces, plate_forces
 from .integrate import leapfrog
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
