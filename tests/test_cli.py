@@ -112,3 +112,22 @@ def test_ctrl_c_keeps_what_was_done(tmp_path):
     import h5py
     with h5py.File(out / "run.h5") as h5:  # readable, with the same rows
         assert len(h5["extractions/n"]) == len(rows) - 1
+
+
+def test_blow_up_exits_1_with_a_diagnostic(tmp_path, capsys):
+    cfg = tmp_path / "fragile.toml"
+    # vmax far below the settling speeds: the first sphere that moves faster stops the run
+    cfg.write_text("vmax = 1e-4\nextraction_speed = 5e-5\nshake_velocity = 5e-5\nsettle_time = 0.2\n")
+    out = tmp_path / "r"
+    assert main(["run", str(cfg), "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "numerical instability at step" in err and "sphere" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed"
+
+
+def test_speeds_must_stay_below_vmax(capsys, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("vmax = 0.3\n")
+    assert main(["run", str(cfg), "--quiet"]) == 2
+    assert "extraction_speed = 0.5 m/s must be below vmax" in capsys.readouterr().err

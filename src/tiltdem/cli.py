@@ -3,7 +3,8 @@
     tiltdem run [CONFIG.toml] [--theta 20] [--scale 1] [--seed 1] [--out runs/NAME] ...
 
 Bad input gets a one-line error naming the parameter and its range, and exit status 2, before any
-work starts.
+work starts. A run that blows up numerically exits with status 1; Ctrl-C with 130. Both keep the
+partial results.
 """
 
 from __future__ import annotations
@@ -91,7 +92,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     except NumericalInstability as exc:
         if bar:
             bar.close()
-        return _fail(f"{exc}. Partial results in {out}")
+        print(f"tiltdem: error: {exc}. Partial results in {out}", file=sys.stderr)
+        return 1
     if bar:
         bar.close()
     s = result.summary

@@ -77,6 +77,13 @@ class RunConfig(BaseModel):
     trace_interval: float = Field(0.01, gt=0.0, description="sampling of the kinetic-energy trace [s]")
 
     @model_validator(mode="after")
+    def _check_speeds(self) -> "RunConfig":
+        for name in ("extraction_speed", "shake_velocity"):
+            if getattr(self, name) >= self.vmax:
+                raise ValueError(f"{name} = {getattr(self, name):g} m/s must be below vmax = {self.vmax:g} m/s")
+        return self
+
+    @model_validator(mode="after")
     def _check_dt(self) -> "RunConfig":
         dt_max = self.contact_law().max_stable_dt(self.mass)
         if self.dt > dt_max:
@@ -179,9 +186,10 @@ def _config_error(exc: ValidationError) -> ConfigError:
         return ConfigError(name, "unknown parameter")
     msg = err.get("msg", "invalid value")
     if name == "config" or not loc:
-        # model-level check (dt stability)
+        # model-level checks: the message starts with the parameter's name
         text = msg.removeprefix("Value error, ")
-        return ConfigError("dt" if "dt" in text else "config", text)
+        first = text.split(" ", 1)[0]
+        return ConfigError(first if first in RunConfig.model_fields else "config", text)
     return ConfigError(name, f"got {value!r}: {msg}")
 
 
