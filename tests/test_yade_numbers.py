@@ -78,19 +78,21 @@ def test_slide_to_roll_as_yade():
     assert sc.velocities[0, 0] == pytest.approx(0.14285, abs=2e-4)
 
 
-def test_initial_state_matches_yade():
-    # tests/yade/initial_state_s1.json: YADE run of the 90-sphere protocol to n = 0 (settle 1 s, shake
-    # 2 s, rest 1 s; 100 000 steps) with one coefficient set for every contact. tiltdem with
-    # wall_mass = "yade" is the same model. Measured agreement: 1e-13 d in the positions (the codes
-    # sum forces in different orders); 1e-9 d leaves room for round-off on other CPUs while any
-    # physical difference (a damping, a lever arm, the step order) shows as 1e-6 d or more.
+@pytest.mark.parametrize("scale", [1, 3])
+def test_initial_state_matches_yade(scale):
+    # tests/yade/initial_state_s{1,3}.json: YADE runs of the protocol to n = 0 (settle 1 s, shake 2 s,
+    # rest 1 s; 100 000 steps) for 90 and 846 spheres, with one coefficient set for every contact;
+    # tiltdem with wall_mass = "yade" is the same model. Measured agreement: 1e-13 d (90) and 6e-11 d
+    # (846) in the positions (the codes sum forces in different orders); 1e-8 d leaves room for
+    # round-off on other CPUs, while a physical difference (a damping, a lever arm, the step order)
+    # shows as 1e-6 d or more.
     from tiltdem.config import RunConfig
     from tiltdem.measure.contacts import scene_fields
     from tiltdem.protocol.experiment import Experiment
 
-    ref = json.loads((Path(__file__).parent / "yade" / "initial_state_s1.json").read_text())
-    exp = Experiment(RunConfig.build(scale=1, theta=ref["theta"], dt=ref["dt"], wall_mass="yade", max_extractions=0))
+    ref = json.loads((Path(__file__).parent / "yade" / f"initial_state_s{scale}.json").read_text())
+    exp = Experiment(RunConfig.build(scale=scale, theta=ref["theta"], dt=ref["dt"], wall_mass="yade", max_extractions=0))
     exp.run()
-    np.testing.assert_allclose(exp.scene.pos, np.array(ref["pos"]), rtol=0, atol=1e-9 * 2 * RADIUS)
+    np.testing.assert_allclose(exp.scene.pos, np.array(ref["pos"]), rtol=0, atol=1e-8 * 2 * RADIUS)
     z, _, _ = scene_fields(exp.scene)
     np.testing.assert_array_equal(z, ref["z"])

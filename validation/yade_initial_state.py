@@ -2,7 +2,7 @@
 
     yade -j1 -n -x validation/yade_initial_state.py SCALE THETA OUT.json
 
-(``tests/yade/initial_state_s1.json`` was made with SCALE = 1, THETA = 20.)
+(``tests/yade/initial_state_s1.json`` and ``_s3.json`` were made with SCALE = 1 and 3, THETA = 20.)
 
 Same lattice, fence (four fixed boxes, top edge 0.17 d), floor (Wall, axis 2, tilted gravity),
 contact parameters (ViscElMat explicit branch, material values doubled so that the contact values are

@@ -228,7 +228,7 @@ class Experiment:
             "n_c": out.n_c if out else None, "z_c": out.z_c if out else None,
             "r_m": out.r_m if out else None, "regime": out.regime if out else None,
             "n_extractions": rows[-1]["n"] if rows else 0,
-            "steps": self.scene.step, "sim_time": self.scene.time,
+            "steps": self.scene.step, "sim_time": round(self.scene.time, 9),
             "wall_time": wallclock.perf_counter() - self._t_wall0, "version": __version__,
             "n_s": out.n_s if out else None, "z_settle": z_settle,
             "N_out0": rows[0]["N_out"] if rows else None,
