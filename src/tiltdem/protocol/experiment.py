@@ -76,6 +76,7 @@ class Experiment:
         self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
         self.progress: Callable[[dict[str, Any]], None] | None = None
         self._t_wall0 = 0.0
+        self.z_settle: float | None = None  # z at the end of settling (the z_c of instant avalanches)
 
     # ------------------------------------------------------------------ running
     def _advance(self, duration: float, label: str, n: int) -> None:
@@ -125,7 +126,7 @@ class Experiment:
         z, e = self._last_fields
         ids = sc.ids
         inside = self.fence.inside(sc.pos[ids])
-        return {"n": n, "t": sc.time, "step": sc.step, "reason": reason, "id": ids.astype(np.int64),
+        return {"n": n, "t": round(sc.time, 9), "step": sc.step, "reason": reason, "id": ids.astype(np.int64),
                 "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(), "spin": sc.omega[ids].copy(),
                 "z": z[ids].astype(np.int64), "E": e[ids].copy(), "inside": inside}
 
@@ -143,52 +144,49 @@ class Experiment:
         self._t_wall0 = wallclock.perf_counter()
         if out is not None:
             self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
-        status = "completed"
-        error = None
-        z_settle = None
         try:
-            sc = self.scene
-            n0 = sc.n_spheres
-            self._advance(cfg.settle_time, "settle", 0)
-            z, _, _ = scene_fields(sc, cfg.contact_threshold)
-            inside = self.inside_ids()
-            z_settle = float(z[inside].mean()) if inside.size else math.nan
-            t_shake = sc.time
-            sc.set_container_motion((cfg.shake_velocity, 0.0, 0.0), period=cfg.shake_period, start=t_shake,
-                                    end=t_shake + cfg.shake_time)
-            self._advance(cfg.shake_time, "shake", 0)
-            self._advance(cfg.rest_time, "rest", 0)
-            self._add_row(self._measure(0, n0, 0, -1))
-            n = 0
-            while True:
-                if self._should_stop(n):
-                    break
-                candidates = self.inside_ids()
-                if candidates.size == 0:
-                    break
-                n += 1
-                chosen = int(candidates[self.rng.integers(candidates.size)])
-                step_start = sc.step
-                sc.impose_velocity(chosen, (0.0, 0.0, cfg.extraction_speed),
-                                   remove_above=cfg.radius + cfg.diameter)
-                n_in = self.n_in_system()  # just after the extraction, without the extracted sphere
-                self._advance(cfg.interval, "extract", n)
-                self._add_row(self._measure(n, n_in, step_start, chosen))
+            self._protocol()
         except KeyboardInterrupt:
-            status = "interrupted"
-        except Exception as exc:  # recorded in the summary, then re-raised
-            status = "failed"
-            error = f"{type(exc).__name__}: {exc}"
-            summary = self._summary(status, z_settle, error)
-            if self.writer is not None:
-                self.writer.close(summary)
+            self._finish("interrupted", None)
             raise
-        summary = self._summary(status, z_settle, error)
+        except Exception as exc:  # recorded in the summary, then re-raised
+            self._finish("failed", f"{type(exc).__name__}: {exc}")
+            raise
+        summary = self._finish("completed", None)
+        return RunResult(self.rows, summary, Path(out) if out is not None else None, self.snapshots_kept)
+
+    def _protocol(self) -> None:
+        cfg = self.cfg
+        sc = self.scene
+        n0 = sc.n_spheres
+        self._advance(cfg.settle_time, "settle", 0)
+        z, _, _ = scene_fields(sc, cfg.contact_threshold)
+        inside = self.inside_ids()
+        self.z_settle = float(z[inside].mean()) if inside.size else math.nan
+        t_shake = sc.time
+        sc.set_container_motion((cfg.shake_velocity, 0.0, 0.0), period=cfg.shake_period, start=t_shake,
+                                end=t_shake + cfg.shake_time)
+        self._advance(cfg.shake_time, "shake", 0)
+        self._advance(cfg.rest_time, "rest", 0)
+        self._add_row(self._measure(0, n0, 0, -1))
+        n = 0
+        while not self._should_stop(n):
+            candidates = self.inside_ids()
+            if candidates.size == 0:
+                break
+            n += 1
+            chosen = int(candidates[self.rng.integers(candidates.size)])
+            step_start = sc.step
+            sc.impose_velocity(chosen, (0.0, 0.0, cfg.extraction_speed), remove_above=cfg.radius + cfg.diameter)
+            n_in = self.n_in_system()  # just after the extraction, without the extracted sphere
+            self._advance(cfg.interval, "extract", n)
+            self._add_row(self._measure(n, n_in, step_start, chosen))
+
+    def _finish(self, status: str, error: str | None) -> dict[str, Any]:
+        summary = self._summary(status, error)
         if self.writer is not None:
             self.writer.close(summary)
-        if status == "interrupted":
-            raise KeyboardInterrupt
-        return RunResult(self.rows, summary, Path(out) if out is not None else None, self.snapshots_kept)
+        return summary
 
     def _add_row(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
@@ -216,11 +214,11 @@ class Experiment:
             return True
         return False
 
-    def _summary(self, status: str, z_settle: float | None, error: str | None) -> dict[str, Any]:
+    def _summary(self, status: str, error: str | None) -> dict[str, Any]:
         cfg = self.cfg
         rows = self.rows
         out = classify([r["n"] for r in rows], [r["N_in"] for r in rows], [r["N_out"] for r in rows],
-                       [r["z_mean"] for r in rows], cfg.avalanche_threshold, z_settle) if rows else None
+                       [r["z_mean"] for r in rows], cfg.avalanche_threshold, self.z_settle) if rows else None
         summary = {
             "N0": cfg.n0, "theta": cfg.theta, "scale": cfg.scale, "mu": cfg.mu, "fence_height": cfg.fence_height,
             "kn": cfg.kn, "dt": cfg.dt, "seed": cfg.seed,
@@ -230,7 +228,7 @@ class Experiment:
             "n_extractions": rows[-1]["n"] if rows else 0,
             "steps": self.scene.step, "sim_time": round(self.scene.time, 9),
             "wall_time": wallclock.perf_counter() - self._t_wall0, "version": __version__,
-            "n_s": out.n_s if out else None, "z_settle": z_settle,
+            "n_s": out.n_s if out else None, "z_settle": self.z_settle,
             "N_out0": rows[0]["N_out"] if rows else None,
             "status": status, "error": error, "config_hash": cfg.config_hash(),
             "neighbour_rebuilds": int(self.scene.counters[L.C_NREBUILDS]),
