@@ -148,8 +148,10 @@ def test_sliding_turns_into_rolling(law):
 
 
 def test_coulomb_cap_unit():
+    # the law's two branches against their definitions (contact-law.md section 2, steps 5-7)
     rng = np.random.default_rng(3)
     kn, kt, cn, ct, mu, dt = 1e4, 5e3, 0.9, 0.3, 0.7, 4e-5
+    n_slide = 0
     for _ in range(500):
         n = rng.normal(size=3)
         n /= np.linalg.norm(n)
@@ -157,13 +159,20 @@ def test_coulomb_cap_unit():
         fs = rng.normal(size=3) * 10 ** rng.uniform(-5, -1)
         delta = 10 ** rng.uniform(-9, -5)
         fn, sx, sy, sz, tx, ty, tz = viscoelastic_force(delta, *n, *v, *fs, kn, kt, cn, ct, mu, dt)
-        spring = math.sqrt(sx * sx + sy * sy + sz * sz)
-        assert fn >= 0.0  # never attractive
-        assert spring <= mu * fn * (1 + 1e-12) + 1e-300  # the stored spring never leaves the cone
-        total = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if total > mu * fn * (1 + 1e-12):
-            # only a sticking contact may exceed mu N, through its viscous part (YADE's rule)
-            assert spring < mu * fn * (1 + 1e-12)
+        vn = n @ v
+        vs = v - vn * n
+        trial = fs + kt * dt * vs
+        N = max(kn * delta + cn * vn, 0.0)
+        assert fn == pytest.approx(N, rel=1e-14, abs=1e-300)  # clamped, never attractive
+        spring, total = np.array([sx, sy, sz]), np.array([tx, ty, tz])
+        if np.linalg.norm(trial) > mu * N:  # sliding: the spring is cut to the cone, no viscous part
+            n_slide += 1
+            np.testing.assert_allclose(spring, trial * mu * N / np.linalg.norm(trial), rtol=1e-12, atol=1e-300)
+            np.testing.assert_array_equal(total, spring)
+        else:  # sticking: the spring is kept and the viscous shear added (may exceed mu N)
+            np.testing.assert_allclose(spring, trial, rtol=1e-12, atol=1e-300)
+            np.testing.assert_allclose(total, trial + ct * vs, rtol=1e-12, atol=1e-18)
+    assert 50 < n_slide < 450  # both branches exercised
 
 
 def test_oblique_impacts_never_gain_energy(law):
