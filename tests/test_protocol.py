@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 
 import h5py
 import numpy as np
@@ -116,3 +117,10 @@ def test_migration_ratio_never_exceeds_one(tmp_path):
     rows = run_experiment(cfg).rows
     assert all(0.0 <= r["r"] <= 1.0 for r in rows)
     assert sum(r["N_out"] for r in rows) > 100
+
+
+def test_collapse_during_settling_has_no_z_c():
+    # at 35 deg the 90-sphere pile leaves during the settling itself: no state before the onset
+    s = run_experiment(RunConfig.build(scale=1, theta=35, settle_time=1.0, shake_time=0.0, rest_time=0.0)).summary
+    assert s["regime"] == "instant" and s["z_c"] is None
+    assert s["z0"] is None or math.isnan(s["z0"]) or s["z0"] < 1.0

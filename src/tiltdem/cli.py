@@ -98,12 +98,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         bar.close()
     s = result.summary
     n_c = "none" if s["n_c"] is None else s["n_c"]
-    z_c = "-" if s["z_c"] is None else f"{s['z_c']:.3f}"
-    print(f"regime = {s['regime']}, n_c = {n_c}, n_s = {s['n_s']}, z0 = {s['z0']:.3f}, z_c = {z_c}, "
+    n_s = "-" if s["n_s"] is None else s["n_s"]
+    z0, z_c = (_fmt3(s[k]) for k in ("z0", "z_c"))
+    print(f"regime = {s['regime']}, n_c = {n_c}, n_s = {n_s}, z0 = {z0}, z_c = {z_c}, "
           f"r_m = {s['r_m']:.3f}, extractions = {s['n_extractions']}, sim time = {s['sim_time']:.1f} s, "
           f"wall time = {s['wall_time']:.1f} s")
     print(f"wrote {out}/summary.json, extractions.csv, run.h5")
     return 0
+
+
+def _fmt3(x) -> str:
+    """Three decimals, or '-' for a value that is undefined (None or NaN: no sphere left inside)."""
+    return "-" if x is None or not math.isfinite(x) else f"{x:.3f}"
 
 
 class _ProgressBar:

@@ -6,7 +6,8 @@
 * Collapse onset n_s: the first extraction of the unbroken run of intervals with N_out > 0 that
   ends at n_c; z_c = z(n_s - 1), the last state before the pile started to go.
 * Decision (the spec is silent): for an instant avalanche (n_s = 0) there is no interval before
-  the onset, so z_c is z measured at the end of settling, before the shake (``z_settle``).
+  the onset, so z_c is z measured at the end of settling, before the shake (``z_settle``), if no
+  sphere had left by then; if the pile was already going during settling, z_c is undefined (None).
 """
 
 from __future__ import annotations

@@ -77,6 +77,7 @@ class Experiment:
         self.progress: Callable[[dict[str, Any]], None] | None = None
         self._t_wall0 = 0.0
         self.z_settle: float | None = None  # z at the end of settling (the z_c of instant avalanches)
+        self.n_out_settle = 0  # spheres that migrated during settling
 
     # ------------------------------------------------------------------ running
     def _advance(self, duration: float, label: str, n: int) -> None:
@@ -163,6 +164,7 @@ class Experiment:
         z, _, _ = scene_fields(sc, cfg.contact_threshold)
         inside = self.inside_ids()
         self.z_settle = float(z[inside].mean()) if inside.size else math.nan
+        self.n_out_settle = int((sc.removed_reason == L.MIGRATED).sum())
         t_shake = sc.time
         sc.set_container_motion((cfg.shake_velocity, 0.0, 0.0), period=cfg.shake_period, start=t_shake,
                                 end=t_shake + cfg.shake_time)
@@ -218,7 +220,8 @@ class Experiment:
         cfg = self.cfg
         rows = self.rows
         out = classify([r["n"] for r in rows], [r["N_in"] for r in rows], [r["N_out"] for r in rows],
-                       [r["z_mean"] for r in rows], cfg.avalanche_threshold, self.z_settle) if rows else None
+                       [r["z_mean"] for r in rows], cfg.avalanche_threshold,
+                       self.z_settle if self.n_out_settle == 0 else None) if rows else None
         summary = {
             "N0": cfg.n0, "theta": cfg.theta, "scale": cfg.scale, "mu": cfg.mu, "fence_height": cfg.fence_height,
             "kn": cfg.kn, "dt": cfg.dt, "seed": cfg.seed,
