@@ -40,7 +40,7 @@ def tiltdem_rate(scale: int, settle_steps: int, steps: int) -> float:
 def yade_rate(scale: int, settle_steps: int, steps: int, dt: float) -> float:
     cmd = ["yade", "-j1", "-n", "-x", str(HERE / "yade_monolayer.py"), str(scale), str(settle_steps), str(steps),
            repr(dt)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=HERE.parent).stdout
     return float(re.search(r"RESULT (\S+)", out).group(1))
 
 

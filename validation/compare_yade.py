@@ -34,7 +34,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "yade.json"
         subprocess.run(["yade", "-j1", "-n", "-x", str(HERE / "yade_initial_state.py"), str(a.scale), str(a.theta),
-                        str(out)], check=True, capture_output=True)
+                        str(out)], check=True, capture_output=True, cwd=HERE.parent)
         yade = json.loads(out.read_text())
     z_yade = np.array(yade["z"])
     pos_yade = np.array(yade["pos"])

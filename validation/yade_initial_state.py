@@ -14,38 +14,19 @@ import json
 import math
 import sys
 
-from yade import O, utils
+from yade import O
 from yade.wrapper import (Bo1_Box_Aabb, Bo1_Sphere_Aabb, Bo1_Wall_Aabb, ForceResetter, Ig2_Box_Sphere_ScGeom,
                           Ig2_Sphere_Sphere_ScGeom, Ig2_Wall_Sphere_ScGeom, InsertionSortCollider, InteractionLoop,
                           Ip2_ViscElMat_ViscElMat_ViscElPhys, Law2_ScGeom_ViscElPhys_Basic, NewtonIntegrator,
-                          PyRunner, ViscElMat)
+                          PyRunner)
+
+sys.path.insert(0, "validation")  # yade_common; run from the repository root
+from yade_common import build_monolayer  # noqa: E402
 
 scale, theta_deg, out_path = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
-d, m, g, dt = 0.04, 2.93e-3, 9.8, 4e-5
-r = d / 2
+g, dt = 9.8, 4e-5
 theta = math.radians(theta_deg)
-rho = m / (4.0 / 3.0 * math.pi * r**3)
-mat = O.materials.append(ViscElMat(kn=2e4, ks=1e4, cn=2 * 0.9355616773903719, cs=2 * 0.32639344087118655,
-                                   density=rho, frictionAngle=math.atan(0.7)))
-spheres = []
-for row in range(12 * scale):
-    long_row = row % 2 == 0
-    count = 8 * scale if long_row else 8 * scale - 1
-    x0 = r if long_row else d
-    for k in range(count):
-        spheres.append(O.bodies.append(utils.sphere((x0 + k * d, row * d * math.sqrt(3) / 2, r), r, material=mat)))
-h = 0.17 * d
-a = math.sqrt(d * h - h * h)
-t = 0.1 * d
-xc = 4 * scale * d
-half = (8 * scale - 1) * d / 2 + a
-y0 = -a
-y1 = (12 * scale - 1) * d * math.sqrt(3) / 2 + a
-container = [O.bodies.append(utils.wall(0, axis=2, sense=1, material=mat))]
-for c, e in [((xc, y0 - t / 2, h / 2), (half + t, t / 2, h / 2)), ((xc, y1 + t / 2, h / 2), (half + t, t / 2, h / 2)),
-             ((xc - half - t / 2, (y0 + y1) / 2, h / 2), (t / 2, (y1 - y0) / 2, h / 2)),
-             ((xc + half + t / 2, (y0 + y1) / 2, h / 2), (t / 2, (y1 - y0) / 2, h / 2))]:
-    container.append(O.bodies.append(utils.box(c, e, fixed=True, material=mat)))
+spheres, container = build_monolayer(scale)
 fence = set(container[1:])
 
 
