@@ -1,10 +1,11 @@
 """Particle-steps per second on the settled 846-sphere monolayer: tiltdem against YADE, side by side.
 
-    python benchmarks/bench_engine.py [--scale 3] [--steps 10000] [--repeat 2] [--no-yade] [--memory] [--scaling]
+    python benchmarks/bench_engine.py [--scale 3] [--steps 20000] [--repeat 5] [--no-yade] [--memory] [--scaling]
 
 Both codes settle the same lattice (scale s, theta = 20 deg, default contact parameters, dt = 4e-5 s)
 for 1 s, then time ``--steps`` steps with one thread. The measurements alternate (tiltdem, YADE,
-tiltdem, ...) so that both see the same machine load; the ratio uses the best of each. YADE runs
+tiltdem, ...) so that both see the same machine load; the ratio is reported per round (each
+tiltdem measurement over the YADE one that follows it), with its median, and best over best. YADE runs
 as ``yade -j1 -n -x benchmarks/yade_monolayer.py`` (Debian package ``yade``, 2023.02a).
 ``--memory`` also runs the 2370-sphere protocol for a short while in a fresh process and reports its
 peak resident memory.
@@ -16,6 +17,7 @@ import argparse
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -58,9 +60,9 @@ def peak_memory_mb(scale: int) -> float:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", type=int, default=3)
-    p.add_argument("--steps", type=int, default=10000)
+    p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--settle-steps", type=int, default=25000)
-    p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--no-yade", action="store_true")
     p.add_argument("--memory", action="store_true")
     p.add_argument("--scaling", action="store_true", help="tiltdem alone at scales 1..5 (linear in N?)")
@@ -75,11 +77,13 @@ def main() -> None:
         if have_yade:
             theirs.append(yade_rate(a.scale, a.settle_steps, a.steps, dt))
             print(f"YADE:    {theirs[-1] / 1e6:.2f} M particle-steps/s", flush=True)
-    print(f"\nbest of {a.repeat}, N = settled scale-{a.scale} monolayer, dt = {dt}, one thread each")
-    print(f"tiltdem {max(ours) / 1e6:.2f} M particle-steps/s")
+    print(f"\n{a.repeat} rounds, N = settled scale-{a.scale} monolayer, dt = {dt}, one thread each")
+    print(f"tiltdem best {max(ours) / 1e6:.2f}, median {statistics.median(ours) / 1e6:.2f} M particle-steps/s")
     if theirs:
-        print(f"YADE    {max(theirs) / 1e6:.2f} M particle-steps/s")
-        print(f"ratio   {max(ours) / max(theirs):.2f}x")
+        ratios = [o / t for o, t in zip(ours, theirs)]
+        print(f"YADE    best {max(theirs) / 1e6:.2f}, median {statistics.median(theirs) / 1e6:.2f} M particle-steps/s")
+        print(f"ratio   per round {', '.join(f'{r:.2f}' for r in ratios)}; median {statistics.median(ratios):.2f}x, "
+              f"best/best {max(ours) / max(theirs):.2f}x")
     elif not a.no_yade:
         print("YADE not found (apt-get install yade): no ratio")
     if a.scaling:
