@@ -93,7 +93,8 @@ def test_ctrl_c_keeps_what_was_done(tmp_path):
     import time
 
     out = tmp_path / "r"
-    proc = subprocess.Popen([sys.executable, "-m", "tiltdem.cli", "run", "--interval", "0.2", "--out", str(out),
+    # 10 deg: no avalanche, so the run (90 extractions, 3 s each) is still going when interrupted
+    proc = subprocess.Popen([sys.executable, "-m", "tiltdem.cli", "run", "--theta", "10", "--out", str(out),
                              "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline:  # wait for the first extraction rows
