@@ -83,8 +83,7 @@ def build_pair_list(pos, radius, active, skin, out_i, out_j):
             cell_of[i] = c
             count[c + 1] += 1
     for c in range(ncell):
-        count[c + 1] += count[c]
-    start = count.copy()
+        count[c + 1] += count[c]  # now count[c] is where cell c starts in members
     members = np.empty(n_active, dtype=np.int64)
     fill = count[:-1].copy()
     for i in range(n):
@@ -104,7 +103,7 @@ def build_pair_list(pos, radius, active, skin, out_i, out_j):
             for iy in range(max(cy[i] - 1, 0), min(cy[i] + 2, dims[1])):
                 for iz in range(max(cz[i] - 1, 0), min(cz[i] + 2, dims[2])):
                     c = (ix * dims[1] + iy) * dims[2] + iz
-                    for q in range(start[c], start[c + 1]):
+                    for q in range(count[c], count[c + 1]):
                         j = members[q]
                         if j <= i:
                             continue
