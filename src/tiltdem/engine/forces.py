@@ -145,7 +145,6 @@ def floor_forces(pos, vel, omega, radius, active, force, torque, floor_z, floor_
 
     The floor normal never turns, so the previous normal is always +z; a fresh contact's spring is
     already zero (erased at separation), and turning a zero spring leaves it zero.
-    The run loop fuses this with the integration, with the same ``wall_law``.
     """
     kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
     for i in range(pos.shape[0]):

@@ -33,7 +33,7 @@ def damped(a, v, lam, dt):
 @njit(**KERNEL)
 def leapfrog(pos, vel, omega, force, torque, mass, inertia, active, imposed, gravity, dt, cundall,
              vmax, pos_at_build):
-    """Advance every active sphere by one step (the run loop fuses this with the floor contact).
+    """Advance every active sphere by one step.
 
     Returns (bad, max_disp2): the index of the first sphere whose speed is not finite or exceeds
     ``vmax`` [m/s] (-1 if none), and the largest squared displacement [m^2] since ``pos_at_build``.
