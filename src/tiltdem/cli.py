@@ -43,7 +43,22 @@ def _parser() -> argparse.ArgumentParser:
         r.add_argument("--" + name.replace("_", "-"), dest=name, type=_typed(name, typ), default=None, help=help_)
     r.add_argument("--out", default=None, help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed})")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(handler=cmd_run)
+    for register in _command_modules():
+        register(sub)
     return p
+
+
+def _command_modules():
+    """``register(subparsers)`` of each command family; each sets ``handler`` on its parsers."""
+    from .analysis import cli as analysis_cli
+
+    yield analysis_cli.register
+    try:
+        from .sweeps import cli as sweeps_cli
+    except ImportError:  # sweeps need the optional Dask stack
+        return
+    yield sweeps_cli.register
 
 
 def _typed(name: str, typ):
@@ -154,9 +169,7 @@ class _ProgressBar:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.command == "run":
-        return cmd_run(args)
-    return 2
+    return args.handler(args)
 
 
 if __name__ == "__main__":

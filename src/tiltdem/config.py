@@ -72,9 +72,13 @@ class RunConfig(BaseModel):
     seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the extraction order [-]")
 
     # --- output
-    snapshot_every: int = Field(10, ge=1, description="store a snapshot every k-th extraction [-]")
+    snapshot_every: int = Field(1, ge=1, description="store a snapshot every k-th extraction (1: every one, for movies) [-]")
     snapshots_before_avalanche: int = Field(3, ge=0, le=100, description="snapshots kept before the avalanche [-]")
     trace_interval: float = Field(0.01, gt=0.0, description="sampling of the kinetic-energy trace [s]")
+    frame_interval: float = Field(0.1, gt=0.0, le=10.0,
+                                  description="time between the frames kept around the collapse (Fig. 4, movies) [s]")
+    collapse_intervals: int = Field(3, ge=0, le=20,
+                                    description="intervals up to the avalanche whose frames are stored [-]")
 
     @model_validator(mode="after")
     def _check_speeds(self) -> "RunConfig":

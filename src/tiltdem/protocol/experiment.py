@@ -72,12 +72,17 @@ class Experiment:
         self.snapshots_kept: list[dict[str, Any]] = []
         self._recent: deque[dict[str, Any]] = deque(maxlen=max(1, config.snapshots_before_avalanche))
         self._trace_every = max(1, int(round(config.trace_interval / config.dt)))
-        self._chunk = max(1, int(round(0.1 / config.dt)))
+        self._chunk = max(1, int(round(config.frame_interval / config.dt)))
+        if self._chunk % self._trace_every:
+            self._chunk = max(self._trace_every, self._chunk - self._chunk % self._trace_every)
         self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
         self.progress: Callable[[dict[str, Any]], None] | None = None
         self._t_wall0 = 0.0
         self.z_settle: float | None = None  # z at the end of settling (the z_c of instant avalanches)
         self.n_out_settle = 0  # spheres that migrated during settling
+        # frames every frame_interval of the last few intervals, written when the avalanche is seen
+        self._frames: deque[list[dict[str, Any]]] = deque(maxlen=max(1, config.collapse_intervals))
+        self._frames_n = -1
 
     # ------------------------------------------------------------------ running
     def _advance(self, duration: float, label: str, n: int) -> None:
@@ -88,10 +93,25 @@ class Experiment:
             if self.writer is not None:
                 self.writer.add_trace(scene.trace[:m].copy())
             scene.counters[L.C_TRACE_N] = 0
+            self._record_frame(n)
             if self.progress is not None:
                 self.progress({"t": scene.time, "n": n, "stage": label, "step": scene.step})
 
         self.scene.run(steps=steps, chunk=self._chunk, callback=tick)
+
+    def _record_frame(self, n: int) -> None:
+        """Keep a frame (id, position, velocity, z_i, E_i) in memory for the interval after extraction n."""
+        if self.cfg.collapse_intervals == 0:
+            return
+        if n != self._frames_n:
+            self._frames.append([])
+            self._frames_n = n
+        sc = self.scene
+        z, e, _ = scene_fields(sc, self.cfg.contact_threshold)
+        ids = sc.ids
+        self._frames[-1].append({"n": n, "t": round(sc.time, 9), "step": sc.step, "id": ids.astype(np.int64),
+                                 "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(),
+                                 "z": z[ids].astype(np.int64), "E": e[ids].copy()})
 
     def n_in_system(self) -> int:
         """N_in: spheres not (yet) migrated and not being extracted: inside the footprint or within
@@ -200,6 +220,12 @@ class Experiment:
         if n == 0 or n % self.cfg.snapshot_every == 0 or avalanche:
             snap = self._snapshot(n, "avalanche" if avalanche else "regular")
             if avalanche:
+                if self.writer is not None:
+                    for frames in self._frames:
+                        for frame in frames:
+                            self.writer.add_frame(frame)
+                self._frames.clear()
+                self._frames_n = -1
                 for old in self._recent:
                     old["reason"] = "before_avalanche"
                     self._keep_snapshot(old)

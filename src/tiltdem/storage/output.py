@@ -11,6 +11,9 @@ run.h5 layout:
 * ``snapshots/n_00012``: ``id`` (int64), ``position`` (m), ``velocity`` (m/s), ``spin`` (rad/s),
   ``z`` (lateral contacts), ``E`` (J), ``inside`` (bool); attrs ``n``, ``t`` (s), ``step``, ``reason``.
   The sphere count changes from snapshot to snapshot; ``id`` is stable across the run.
+* ``frames/f_000123``: frames every ``frame_interval`` of the ``collapse_intervals`` intervals up to
+  the avalanche (only written when there is one): ``id``, ``position``, ``velocity``, ``z``, ``E``;
+  attrs ``n`` (the extraction whose interval it is in), ``t``, ``step``.
 * ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace.
 """
 
@@ -86,6 +89,7 @@ class RunWriter:
         for c, dt in (("t", "f8"), ("E_kinetic", "f8"), ("N_active", "i8")):
             t.create_dataset(c, shape=(0,), maxshape=(None,), dtype=dt, chunks=(4096,))
         self.h5.create_group("snapshots")
+        self.h5.create_group("frames")
         self.h5.flush()
 
     def add_row(self, row: dict[str, Any]) -> None:
@@ -119,6 +123,15 @@ class RunWriter:
             s.create_dataset(key, data=snap[key], compression="gzip", compression_opts=4)
         for key in ("n", "t", "step", "reason"):
             s.attrs[key] = snap[key]
+        self.h5.flush()
+
+    def add_frame(self, frame: dict[str, Any]) -> None:
+        g = self.h5["frames"]
+        s = g.create_group(f"f_{len(g):06d}")
+        for key in ("id", "position", "velocity", "z", "E"):
+            s.create_dataset(key, data=frame[key], compression="gzip", compression_opts=4)
+        for key in ("n", "t", "step"):
+            s.attrs[key] = frame[key]
         self.h5.flush()
 
     def close(self, summary: dict[str, Any]) -> None:

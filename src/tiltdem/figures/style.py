@@ -1,0 +1,51 @@
+"""Shared look of tiltdem's figures and how they are saved (PNG, and PDF on request)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # figures are files; no screen needed
+import matplotlib.pyplot as plt  # noqa: E402
+
+RC = {
+    "figure.dpi": 100,
+    "savefig.dpi": 150,
+    "font.size": 10,
+    "axes.labelsize": 11,
+    "axes.titlesize": 11,
+    "legend.fontsize": 9,
+    "legend.frameon": False,
+    "axes.spines.top": True,
+    "axes.spines.right": True,
+    "xtick.direction": "in",
+    "ytick.direction": "in",
+    "xtick.top": True,
+    "ytick.right": True,
+    "lines.linewidth": 1.4,
+}
+
+# regime markers of the paper's Fig. 2: no avalanche (crosses), instant (triangles), triggered (circles)
+REGIME_MARKERS = {"none": ("x", "tab:gray", "no avalanche"), "instant": ("^", "tab:red", "instant avalanche"),
+                  "triggered": ("o", "tab:blue", "avalanche")}
+
+
+def figure(*args, **kwargs):
+    """``plt.subplots`` with tiltdem's style."""
+    with plt.rc_context(RC):
+        return plt.subplots(*args, **kwargs)
+
+
+def save(fig, out: str | Path, pdf: bool = False) -> list[Path]:
+    """Write ``out`` as PNG (suffix forced to .png), and a PDF beside it if ``pdf``; close the figure."""
+    out = Path(out).with_suffix(".png")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = [out]
+    with plt.rc_context(RC):
+        fig.savefig(out, bbox_inches="tight")
+        if pdf:
+            fig.savefig(out.with_suffix(".pdf"), bbox_inches="tight")
+            written.append(out.with_suffix(".pdf"))
+    plt.close(fig)
+    return written
