@@ -1,0 +1,177 @@
+"""Commands on sweeps: run one, query its catalog, classify phases, draw Figures 2, 6, 7, 8, 9.
+
+    tiltdem sweep sweeps/fig2b.toml [--workers 2] [--scheduler tcp://host:8786] [--out FOLDER]
+    tiltdem catalog runs/fig2b [--status done] [--csv FILE]
+    tiltdem phases runs/fig2b [--csv FILE]
+    tiltdem fig2 runs/fig2b runs/fig2c [--out figures/fig2.png] [--pdf]
+    tiltdem fig6 runs/fig6 ...   (fig7, fig8, fig9 alike)
+
+Exit status: 0 ok, 1 when some runs failed, 2 bad input (one line naming the parameter), 130 Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+
+
+def _fail(message: str) -> int:
+    print(f"tiltdem: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _positive_int(name: str):
+    def convert(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return convert
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the sweep commands to ``tiltdem``'s parser."""
+    s = sub.add_parser("sweep", help="run (or resume) a sweep of many runs on Dask",
+                       description="Run every run of a sweep file on Dask; finished runs are skipped, "
+                                   "interrupted ones resumed, failures recorded and retried once.")
+    s.add_argument("sweep", help="sweep TOML file ([sweep], [base], [grid], [[points]]; docs/sweeps.md)")
+    s.add_argument("--out", default=None, help="sweep folder (default: [sweep] out, or runs/<name>)")
+    s.add_argument("--workers", type=_positive_int("workers"), default=None,
+                   help="local worker processes (default: one per core)")
+    s.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    s.add_argument("--retry-failed", action="store_true", help="run the runs recorded as failed again")
+    s.add_argument("--dry-run", action="store_true", help="validate and list the runs; run nothing")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(handler=cmd_sweep)
+
+    c = sub.add_parser("catalog", help="show a sweep's catalog", description="Counts and table of a sweep's runs.")
+    c.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
+    c.add_argument("--status", choices=("pending", "running", "done", "failed"), default=None)
+    c.add_argument("--csv", default=None, help="write the table as CSV here")
+    c.set_defaults(handler=cmd_catalog)
+
+    p = sub.add_parser("phases", help="regime of each (theta, W/d, mu) point of sweeps",
+                       description="Phase classification: (theta, W/d, mu) -> regime and fraction of seeds per regime.")
+    p.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
+    p.add_argument("--by", default="theta,W_d,mu", help="columns that define a point (default theta,W_d,mu)")
+    p.add_argument("--csv", default=None, help="write the table as CSV here")
+    p.set_defaults(handler=cmd_phases)
+
+    helps = {"fig2": "Figure 2: r_m vs theta, phase diagrams theta-W/d and theta-mu",
+             "fig6": "Figure 6: z_c and n_c vs N0 for several theta, with the model",
+             "fig7": "Figure 7: z_c and n_c vs mu",
+             "fig8": "Figure 8: z_c and n_c vs fence height h/d",
+             "fig9": "Figure 9: z_c and n_c vs stiffness kn/(P d)"}
+    for name, help_ in helps.items():
+        f = sub.add_parser(name, help=help_ + " (from sweep catalogs)", description=help_ + ".")
+        f.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
+        f.add_argument("--out", default=None, help=f"PNG to write (default figures/{name}.png)")
+        f.add_argument("--pdf", action="store_true", help="also write a PDF")
+        if name == "fig2":
+            f.add_argument("--panels", default="abc", help="which panels, e.g. 'b' or 'ab' (default abc)")
+            f.add_argument("--mu", type=float, default=0.7, help="mu of panels a and b (default 0.7)")
+            f.add_argument("--width", type=float, default=24.0, help="W/d of panel c (default 24)")
+        f.set_defaults(handler=cmd_figure, figure=name)
+
+
+def _frames(folders):
+    from .catalog import open_frames
+
+    try:
+        return open_frames(folders, status=None)
+    except FileNotFoundError as exc:
+        raise ConfigError("folders", str(exc)) from None
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .spec import load_sweep
+    from .sweep import run_sweep
+
+    try:
+        sweep = load_sweep(args.sweep, out=args.out)
+    except ConfigError as exc:
+        return _fail(str(exc))
+    if args.dry_run:
+        print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}")
+        for cfg in sweep.runs:
+            d = cfg.model_dump()
+            print(f"  {cfg.config_hash()}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied) + f"  (N0 = {cfg.n0})")
+        return 0
+    try:
+        report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
+                           progress=not args.quiet)
+    except ConfigError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted: finished runs are in the catalog; run the same command to resume", file=sys.stderr)
+        return 130
+    c = report.counts
+    print(f"sweep done in {report.elapsed:.1f} s: {report.done} run(s) finished now, {report.skipped} were already "
+          f"done, {report.failed} failed; catalog: {c.get('done', 0)} done, {c.get('failed', 0)} failed, "
+          f"{c.get('pending', 0)} pending -> {report.catalog}")
+    return 1 if c.get("failed", 0) else 0
+
+
+def cmd_catalog(args: argparse.Namespace) -> int:
+    try:
+        df = _frames(args.folders)
+    except ConfigError as exc:
+        return _fail(str(exc))
+    counts = df["status"].value_counts().to_dict() if not df.empty else {}
+    print(", ".join(f"{k}: {counts.get(k, 0)}" for k in ("done", "failed", "pending", "running")))
+    if args.status:
+        df = df[df["status"] == args.status]
+    cols = [c for c in ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "z0", "n_c",
+                        "n_s", "z_c", "r_m", "regime", "wall_time", "error") if c in df.columns]
+    if args.csv:
+        df.to_csv(args.csv, index=False)
+        print(f"wrote {args.csv}")
+    else:
+        import pandas as pd
+
+        with pd.option_context("display.max_rows", 500, "display.width", 200, "display.max_colwidth", 60):
+            print(df[cols].to_string(index=False) if not df.empty else "(no runs)")
+    return 0
+
+
+def cmd_phases(args: argparse.Namespace) -> int:
+    from .phases import phase_table
+
+    try:
+        df = _frames(args.folders)
+        by = tuple(c.strip() for c in args.by.split(",") if c.strip())
+        bad = [c for c in by if c not in df.columns]
+        if bad or not by:
+            raise ConfigError("by", f"unknown column {bad[0] if bad else '(none)'}")
+    except ConfigError as exc:
+        return _fail(str(exc))
+    table = phase_table(df, by=by)
+    if args.csv:
+        table.to_csv(args.csv, index=False)
+        print(f"wrote {args.csv}")
+    else:
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}") if not table.empty else "(no done runs)")
+    return 0
+
+
+def cmd_figure(args: argparse.Namespace) -> int:
+    from . import figures
+
+    try:
+        df = _frames(args.folders)
+    except ConfigError as exc:
+        return _fail(str(exc))
+    out = Path(args.out) if args.out else Path("figures") / f"{args.figure}.png"
+    if args.figure == "fig2":
+        written = figures.figure2(df, out, mu=args.mu, width_c=args.width, pdf=args.pdf, panels=args.panels)
+    else:
+        written = figures.FIGURES[args.figure](df, out, pdf=args.pdf)
+    done = int((df["status"] == "done").sum()) if not df.empty else 0
+    print(f"{args.figure}: {done} done run(s) -> " + ", ".join(str(p) for p in written))
+    return 0

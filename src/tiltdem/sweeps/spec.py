@@ -1,0 +1,155 @@
+"""Sweep files: a grid or list over run parameters, times seeds.
+
+A sweep file is TOML::
+
+    [sweep]
+    name = "fig2b"                 # the sweep folder is runs/<name> unless `out` or --out says otherwise
+    seeds = [1, 2]                 # every run is repeated for each seed
+    out = "runs/fig2b"             # optional
+
+    [base]                         # RunConfig fields shared by every run
+    interval = 3.0
+
+    [grid]                         # Cartesian product of these lists
+    theta = [10, 15, 20, 25]
+    scale = [1, 2]
+
+    [[points]]                     # and/or explicit points (each merged over [base], times the grid)
+    theta = 30
+    mu = 0.5
+
+``[[grid]]`` (an array of tables) gives a union of several grids. The runs are
+``base | point | grid combination``, for every point (or none), every combination of every grid
+(or none) and every seed; duplicates (same full config) are dropped. Every config is validated
+before anything runs: ``load_sweep`` raises ``ConfigError`` naming the bad parameter.
+"""
+
+from __future__ import annotations
+
+import itertools
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..config import RunConfig
+from ..errors import ConfigError
+
+SWEEP_KEYS = {"name", "seeds", "out", "description", "retries"}
+
+
+@dataclass
+class Sweep:
+    """A validated sweep: its name, its runs (one RunConfig each, unique) and where it writes."""
+
+    name: str
+    runs: list[RunConfig]
+    out: Path
+    description: str = ""
+    retries: int = 1
+    varied: list[str] = field(default_factory=list)  # parameters that change across the runs
+    source: str = ""  # the TOML text, kept in the sweep folder
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+
+def _as_list(name: str, value: Any) -> list[Any]:
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(name, "empty list")
+        return value
+    return [value]
+
+
+def _seeds(table: dict[str, Any]) -> list[int]:
+    raw = table.get("seeds", [1])
+    if isinstance(raw, dict):  # seeds = {from = 1, count = 10}
+        try:
+            start, count = int(raw.get("from", 1)), int(raw["count"])
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError("seeds", "a table needs integer 'count' (and optional 'from')") from None
+        raw = list(range(start, start + count))
+    seeds = _as_list("seeds", raw)
+    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise ConfigError("seeds", f"must be non-negative integers, got {raw!r}")
+    return seeds
+
+
+def _check_fields(where: str, table: dict[str, Any]) -> None:
+    for key in table:
+        if key == "seed":
+            raise ConfigError(f"{where}.seed", "give seeds in [sweep] seeds = [...]")
+        if key not in RunConfig.model_fields:
+            raise ConfigError(key, f"unknown run parameter in [{where}]")
+
+
+def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out: str | Path | None = None) -> Sweep:
+    """Validate a sweep given as a dict (the parsed TOML)."""
+    unknown = set(data) - {"sweep", "base", "grid", "points"}
+    if unknown:
+        raise ConfigError(sorted(unknown)[0], "unknown table in the sweep file (use [sweep], [base], [grid], [[points]])")
+    head = data.get("sweep", {})
+    for key in head:
+        if key not in SWEEP_KEYS:
+            raise ConfigError(f"sweep.{key}", f"unknown key (allowed: {', '.join(sorted(SWEEP_KEYS))})")
+    name = str(head.get("name", name))
+    seeds = _seeds(head)
+    retries = head.get("retries", 1)
+    if not isinstance(retries, int) or retries < 0:
+        raise ConfigError("sweep.retries", f"must be an integer >= 0, got {retries!r}")
+    base = data.get("base", {})
+    _check_fields("base", base)
+    grids = data.get("grid", [])
+    grids = [grids] if isinstance(grids, dict) else grids
+    points = data.get("points", [])
+    if isinstance(points, dict):
+        points = [points]
+    for g in grids:
+        _check_fields("grid", g)
+    for p in points:
+        _check_fields("points", p)
+    combos: list[dict[str, Any]] = []
+    for g in grids or [{}]:
+        keys = list(g)
+        lists = [_as_list(k, g[k]) for k in keys]
+        combos += [dict(zip(keys, vals)) for vals in itertools.product(*lists)]
+    runs: list[RunConfig] = []
+    seen: set[str] = set()
+    for point in points or [{}]:
+        for combo in combos:
+            for seed in seeds:
+                values = {**base, **point, **combo, "seed": seed}
+                try:
+                    cfg = RunConfig.build(**values)
+                except ConfigError as exc:
+                    shown = ", ".join(f"{k}={v}" for k, v in {**point, **combo}.items())
+                    raise ConfigError(exc.parameter, f"{str(exc).split(': ', 1)[1]} (in the run {shown or 'base'}, "
+                                                     f"seed {seed})") from None
+                h = cfg.config_hash()
+                if h not in seen:
+                    seen.add(h)
+                    runs.append(cfg)
+    if not runs:
+        raise ConfigError("grid", "the sweep has no runs")
+    dumps = [r.model_dump() for r in runs]
+    varied = [k for k in RunConfig.model_fields if len({repr(d[k]) for d in dumps}) > 1]
+    folder = Path(out) if out is not None else Path(head.get("out", Path("runs") / name))
+    return Sweep(name=name, runs=runs, out=folder, description=str(head.get("description", "")), retries=retries,
+                 varied=varied, source=source)
+
+
+def load_sweep(path: str | Path, out: str | Path | None = None) -> Sweep:
+    """Read and validate a sweep file; ``out`` overrides its folder."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError("sweep", f"file not found: {path}") from None
+    except OSError as exc:
+        raise ConfigError("sweep", f"cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("sweep", f"{path} is not valid TOML: {exc}") from None
+    return parse_sweep(data, name=path.stem, source=text, out=out)

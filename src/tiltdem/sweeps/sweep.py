@@ -1,0 +1,255 @@
+"""Running a sweep on Dask: each run is one task executing the ordinary single-run code.
+
+``run_sweep(sweep)`` validates every config, brings the catalog in line with the run folders, then
+submits what is not done yet: by default to a local cluster with one worker process per core and
+one thread (and one Numba thread) per worker; with ``scheduler="tcp://..."`` to an existing Dask
+scheduler (a SLURM cluster through dask-jobqueue, docs/sweeps.md), or to a given ``client``.
+The catalog is written by this process only. A failed run is retried ``sweep.retries`` times (once
+by default) and then recorded as failed; the sweep carries on. Ctrl-C cancels what is queued,
+puts the running runs back to pending and closes the cluster; finished runs are kept.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import importlib.util
+import logging
+import os
+import shutil
+import sys
+import time
+import traceback
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from ..errors import ConfigError
+from .catalog import Catalog
+from .runner import PARTIAL, execute_run
+from .spec import Sweep, load_sweep
+
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+@dataclass
+class SweepReport:
+    """What a call of ``run_sweep`` did."""
+
+    folder: Path
+    total: int
+    submitted: int = 0
+    done: int = 0  # finished by this call
+    failed: int = 0  # failed for good in this call
+    retried: int = 0
+    skipped: int = 0  # already done before this call
+    interrupted: bool = False
+    dashboard: str | None = None
+    elapsed: float = 0.0
+    counts: dict[str, int] = field(default_factory=dict)  # catalog counts at the end
+
+    @property
+    def catalog(self) -> Path:
+        return self.folder / "catalog.sqlite"
+
+
+class _Lock:
+    """An exclusive lock on the sweep folder (one client writes the catalog); freed when the process dies."""
+
+    def __init__(self, folder: Path):
+        self.path = folder / "catalog.lock"
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.fh.seek(0)
+            who = self.fh.read().strip()
+            self.fh.close()
+            raise ConfigError("out", f"another sweep is running in {folder} ({who or 'unknown process'})") from None
+        self.fh.seek(0)
+        self.fh.truncate()
+        self.fh.write(f"pid {os.getpid()}\n")
+        self.fh.flush()
+
+    def release(self) -> None:
+        fcntl.flock(self.fh, fcntl.LOCK_UN)
+        self.fh.close()
+
+
+def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
+    """Create the sweep folder, write sweep.toml, add the runs to the catalog, reconcile with the folders
+    and clear stale partial run folders."""
+    runs_dir = folder / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    if sweep.source:
+        (folder / "sweep.toml").write_text(sweep.source)
+    catalog = Catalog(folder)
+    catalog.add(sweep.runs)
+    fixed = catalog.reconcile(runs_dir)
+    for p in runs_dir.iterdir():
+        if PARTIAL in p.name:
+            shutil.rmtree(p, ignore_errors=True)
+    return catalog, runs_dir, fixed
+
+
+def _local_cluster(workers: int | None, dashboard: bool):
+    from distributed import LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
+                        dashboard_address=":0" if dashboard else None, silence_logs=logging.ERROR)
+
+
+def _error_text(exc: BaseException) -> str:
+    tb = traceback.format_exception(type(exc), exc, exc.__traceback__)
+    where = ""
+    for line in reversed("".join(tb).splitlines()):
+        if line.strip().startswith("File "):
+            where = " [" + line.strip() + "]"
+            break
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers: int | None = None,
+              scheduler: str | None = None, client=None, retry_failed: bool = False, progress: bool = True,
+              log: Callable[[str], None] | None = None, task: Callable[..., dict[str, Any]] | None = None) -> SweepReport:
+    """Run (or resume) a sweep; return a SweepReport. See the module docstring.
+
+    ``task`` replaces the worker function (``execute_run``), e.g. for tests and benchmarks."""
+    t0 = time.perf_counter()
+    if not isinstance(sweep, Sweep):
+        sweep = load_sweep(sweep, out=out)
+    elif out is not None:
+        sweep.out = Path(out)
+    if workers is not None and workers < 1:
+        raise ConfigError("workers", f"must be >= 1, got {workers}")
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    folder = Path(sweep.out)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("out", f"cannot write to {folder}: {exc.strerror or exc}") from None
+    lock = _Lock(folder)
+    catalog = None
+    try:
+        catalog, runs_dir, fixed = prepare(sweep, folder)
+        if retry_failed:
+            catalog.reset_failed([c.config_hash() for c in sweep.runs])
+        if any(fixed.values()):
+            log(f"catalog: {fixed['reset']} interrupted run(s) back to pending, {fixed['adopted']} finished run(s) "
+                f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo")
+        wanted = {c.config_hash(): c for c in sweep.runs}
+        status = {h: catalog.row(h) for h in wanted}
+        todo = [h for h in wanted if status[h]["status"] == "pending"]
+        report = SweepReport(folder=folder, total=len(wanted))
+        report.skipped = sum(1 for h in wanted if status[h]["status"] == "done")
+        n_failed_before = sum(1 for h in wanted if status[h]["status"] == "failed")
+        log(f"sweep {sweep.name}: {len(wanted)} runs, {report.skipped} done, {n_failed_before} failed, "
+            f"{len(todo)} to run -> {folder}")
+        if not todo:
+            report.counts = catalog.counts()
+            report.elapsed = time.perf_counter() - t0
+            return report
+        _execute(sweep, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report, workers, scheduler,
+                 client, progress, log, task or execute_run)
+        report.counts = catalog.counts()
+        report.elapsed = time.perf_counter() - t0
+        return report
+    finally:
+        if catalog is not None:
+            catalog.close()
+        lock.release()
+
+
+def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, scheduler, client, progress, log, task):
+    from distributed import Client, wait
+
+    cluster = None
+    own_client = client is None
+    if own_client:
+        if scheduler:
+            client = Client(scheduler, timeout="30s")
+        else:
+            cluster = _local_cluster(workers, dashboard=importlib.util.find_spec("bokeh") is not None)
+            client = Client(cluster)
+    if importlib.util.find_spec("bokeh") is not None or scheduler:
+        report.dashboard = client.dashboard_link
+        log(f"Dask dashboard: {report.dashboard}")
+    else:
+        log("Dask dashboard: not available (install bokeh>=3.1 to get one)")
+    n_workers = len(client.scheduler_info().get("workers", {}))
+    log(f"Dask scheduler {client.scheduler.address}: {n_workers} worker(s)")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), unit="run", dynamic_ncols=True, desc=sweep.name,
+                   bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}<{remaining}, {rate_fmt}{postfix}]")
+    futures: dict[Any, str] = {}
+    max_attempts = 1 + sweep.retries
+
+    def submit(h: str) -> None:
+        cfg = catalog_cfg[h]
+        fut = client.submit(task, cfg.model_dump_json(), str(runs_dir.resolve()), h,
+                            key=f"tiltdem-run-{h}-{uuid.uuid4().hex[:8]}", pure=False)
+        futures[fut] = h
+        catalog.mark_submitted(h)
+
+    catalog_cfg = {c.config_hash(): c for c in sweep.runs}
+    running: set[str] = set()
+    try:
+        for h in todo:
+            submit(h)
+        report.submitted = len(todo)
+        while futures:
+            try:
+                done, _ = wait(list(futures), timeout=0.5, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # distributed's TimeoutError is the builtin one
+                done = set()
+            for h in set(futures.values()) - running:  # a run has started when its partial folder appears
+                if any(runs_dir.glob(f"{h}{PARTIAL}*")):
+                    catalog.mark_running(h)
+                    running.add(h)
+            for fut in done:
+                h = futures.pop(fut)
+                running.discard(h)
+                attempts[h] += 1
+                if fut.status == "finished":
+                    res = fut.result()
+                    catalog.mark_done(h, res["summary"], res["folder"], res.get("worker"), res.get("started"),
+                                      res.get("finished"))
+                    catalog._update(h, attempts=attempts[h])
+                    report.done += 1
+                    if bar:
+                        bar.update(1)
+                else:
+                    try:
+                        exc = fut.exception()
+                    except BaseException as lost:  # cancelled: the scheduler dropped it
+                        exc = lost
+                    final = attempts[h] >= max_attempts
+                    catalog.mark_failed(h, _error_text(exc), attempts[h], final)
+                    if final:
+                        report.failed += 1
+                        log(f"run {h} failed ({attempts[h]} attempts): {type(exc).__name__}: {exc}")
+                        if bar:
+                            bar.update(1)
+                    else:
+                        report.retried += 1
+                        submit(h)
+                    fut.release()
+                if bar:
+                    bar.set_postfix_str(f"{report.done} done, {report.failed} failed", refresh=True)
+    except KeyboardInterrupt:
+        report.interrupted = True
+        client.cancel(list(futures))
+        catalog.mark_pending(set(futures.values()))
+        log(f"interrupted: {report.done} run(s) finished in this call, {len(futures)} back to pending")
+        raise
+    finally:
+        if bar:
+            bar.close()
+        if own_client:
+            client.close()
+            if cluster is not None:
+                cluster.close()
