@@ -1,9 +1,266 @@
-"""Commands on finished runs: the model, figures 1, 3, 4, 5, movies and ParaView export."""
+"""Commands on finished runs: the model, figures 1, 3, 4, 5, per-sphere fields, movies, ParaView export.
+
+    tiltdem model --z0 5.22 --zc 4.27 --n0 846          # eq. 6 and eq. 7
+    tiltdem model runs/*                                 # z0, z_c, n_c estimated from runs, per N0
+    tiltdem fig1 RUN | fig3 RUN [--n 0 60 120] | fig4 RUN | fig5 RUN [RUN ...]   [--out F.png] [--pdf]
+    tiltdem fields RUN --n 0                             # per-sphere z_i, E_i, psi6, contact split (CSV)
+    tiltdem movie RUN [--colour z|E|random] [--fps 10]
+    tiltdem export RUN --vtk [--frame world|plane]
+
+Figures go to RUN/figures/ unless --out says otherwise. Bad input: one line naming the problem, exit 2.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import sys
+from pathlib import Path
+
+
+def _fail(message: str) -> int:
+    print(f"tiltdem: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _open_runs(folders):
+    from .run import Run
+
+    return [Run(f) for f in folders]
+
+
+def _guarded(func):
+    """Turn the readable errors of reading runs and drawing into a one-line message and exit 2."""
+    def wrapper(args: argparse.Namespace) -> int:
+        from ..figures.runs import FigureError
+        from .run import RunFileError
+
+        try:
+            return func(args)
+        except (RunFileError, FigureError, ValueError) as exc:
+            return _fail(str(exc))
+        except KeyError as exc:
+            return _fail(str(exc.args[0]) if exc.args else str(exc))
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130
+    return wrapper
+
+
+def _out(args, run, default_name: str, suffix: str = ".png") -> Path:
+    return Path(args.out) if args.out else Path(run.folder) / "figures" / (default_name + suffix)
+
+
+def _print_written(paths) -> None:
+    for p in paths:
+        print(f"wrote {p}")
+
+
+# ---------------------------------------------------------------------- model
+@_guarded
+def cmd_model(args: argparse.Namespace) -> int:
+    from .. import model as M
+
+    if args.runs:
+        runs = _open_runs(args.runs)
+        by_n0: dict[int, list[dict]] = {}
+        for r in runs:
+            by_n0.setdefault(r.n0, []).append(r.summary)
+        for n0, summaries in sorted(by_n0.items()):
+            print(M.fit_runs(summaries).report())
+        return 0
+    missing = [name for name in ("z0", "zc", "n0") if getattr(args, name) is None]
+    if missing:
+        return _fail(f"give run folders, or --z0, --zc and --n0 (missing: {', '.join('--' + m for m in missing)})")
+    if args.n0 <= 2:
+        return _fail(f"n0 must be > 2, got {args.n0}")
+    for name in ("z0", "zc"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and 0 < v <= 12):
+            return _fail(f"{name} must be in (0, 12], got {v:g}")
+    n_c = M.n_c_predicted(args.z0, args.zc, args.n0)
+    print(f"n_c = {n_c:.1f}   (eq. 6: ln(zc/z0) / ln(1 - 2/N0), z0 = {args.z0:g}, zc = {args.zc:g}, N0 = {args.n0})")
+    print(f"phi_c = {M.phi_c(n_c, args.n0):.3f}   (eq. 7: phi_HE (1 - n_c/N0), phi_HE = {M.PHI_HE:.4f})")
+    exact = M.n_c_exact(args.z0, args.zc, args.n0)
+    print(f"first n with eq. 5 <= zc: {exact if exact is not None else 'never'}   (no small-i approximation)")
+    if args.zc_min is not None and args.zc_max is not None:
+        _, lo, hi = M.n_c_band(args.z0, (args.zc, args.zc_min, args.zc_max), args.n0)
+        print(f"n_c band = [{lo:.1f}, {hi:.1f}] for zc in [{args.zc_min:g}, {args.zc_max:g}]")
+    return 0
+
+
+# ---------------------------------------------------------------------- figures
+@_guarded
+def cmd_fig1(args):
+    from ..figures.runs import figure1
+
+    run = _open_runs([args.run])[0]
+    _print_written(figure1(run, _out(args, run, "fig1"), args.pdf))
+    return 0
+
+
+@_guarded
+def cmd_fig3(args):
+    from ..figures.runs import figure3
+
+    run = _open_runs([args.run])[0]
+    _print_written(figure3(run, _out(args, run, "fig3"), args.n, args.pdf))
+    return 0
+
+
+@_guarded
+def cmd_fig4(args):
+    from ..figures.runs import figure4
+
+    if args.frames < 1:
+        return _fail(f"frames must be >= 1, got {args.frames}")
+    run = _open_runs([args.run])[0]
+    _print_written(figure4(run, _out(args, run, "fig4"), args.frames, args.pdf))
+    return 0
+
+
+@_guarded
+def cmd_fig5(args):
+    from ..figures.runs import figure5
+
+    runs = _open_runs(args.runs)
+    out = Path(args.out) if args.out else Path("figures") / "fig5.png"
+    _print_written(figure5(runs, out, args.pdf))
+    return 0
+
+
+# ---------------------------------------------------------------------- fields, movie, export
+@_guarded
+def cmd_fields(args):
+    from .fields import contact_split, psi6
+
+    run = _open_runs([args.run])[0]
+    n = args.n if args.n is not None else run.snapshot_numbers[-1]
+    st = run.state_at(n)
+    d = run.d
+    df = contact_split(st.position, st.z, d, run.config.contact_threshold)
+    df.insert(0, "id", st.id)
+    df.insert(1, "x_over_d", st.position[:, 0] / d)
+    df.insert(2, "y_over_d", st.position[:, 1] / d)
+    df["E"] = st.E
+    df["psi6"] = psi6(st.position, d)
+    df["speed"] = st.speed
+    out = Path(args.out) if args.out else Path(run.folder) / f"fields_n{n:05d}.csv"
+    df.to_csv(out, index=False)
+    inside = st.inside if st.inside is not None else run.fence.inside(st.position)
+    sub = df[inside]
+    print(f"n = {n}, t = {st.t:.2f} s: {len(df)} spheres ({int(inside.sum())} inside); inside: z_mean = "
+          f"{sub['z'].mean():.3f}, psi6_mean = {sub['psi6'].mean():.3f}, contacts in-row = {int(sub['in_row'].sum())}, "
+          f"inter-row = {int(sub['inter_row'].sum())} (per-sphere counts), fence = {int(sub['fence'].sum())}")
+    print(f"wrote {out}")
+    return 0
+
+
+class _Bar:
+    def __init__(self, desc: str):
+        from tqdm import tqdm
+
+        self.tqdm = tqdm
+        self.desc = desc
+        self.bar = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            self.bar = self.tqdm(total=total, desc=self.desc, unit="frame", dynamic_ncols=True)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@_guarded
+def cmd_movie(args):
+    from ..figures.movie import write_movie
+
+    run = _open_runs([args.run])[0]
+    out = Path(args.out) if args.out else Path(run.folder) / f"movie_{args.colour}.mp4"
+    bar = None if args.quiet else _Bar("rendering")
+    try:
+        path = write_movie(run, out, colour=args.colour, fps=args.fps, width_px=args.width, progress=bar)
+    finally:
+        if bar:
+            bar.close()
+    print(f"wrote {path}")
+    return 0
+
+
+@_guarded
+def cmd_export(args):
+    from ..storage.vtk import export_run
+
+    if not args.vtk:
+        return _fail("say which format: --vtk (ParaView PVD + VTU) is the one there is")
+    run = _open_runs([args.run])[0]
+    out = Path(args.out) if args.out else Path(run.folder) / "paraview"
+    bar = None if args.quiet else _Bar("exporting")
+    try:
+        pvd = export_run(run, out, frame=args.frame, include_frames=not args.no_frames, progress=bar)
+    finally:
+        if bar:
+            bar.close()
+    print(f"wrote {pvd} (open it in ParaView; Glyph > Sphere, scale array 'radius', factor 2)")
+    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this family's sub-commands to ``tiltdem``'s parser."""
+    m = sub.add_parser("model", help="the statistical model: n_c (eq. 6), phi_c (eq. 7), or estimates from runs",
+                       description="Predict n_c and phi_c from z0, zc, N0; or estimate z0, z_c, n_c from run folders.")
+    m.add_argument("runs", nargs="*", help="run folders (estimates per N0: mean, std, min-max band)")
+    m.add_argument("--z0", type=float, help="initial mean coordination number")
+    m.add_argument("--zc", type=float, help="critical mean coordination number")
+    m.add_argument("--n0", type=int, help="initial number of spheres N0")
+    m.add_argument("--zc-min", dest="zc_min", type=float, help="low end of the zc band (with --zc-max)")
+    m.add_argument("--zc-max", dest="zc_max", type=float, help="high end of the zc band")
+    m.set_defaults(handler=cmd_model)
+
+    def fig(name, helptext, func, multi=False):
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        if multi:
+            p.add_argument("runs", nargs="+", help="run folders")
+        else:
+            p.add_argument("run", help="run folder written by `tiltdem run`")
+        p.add_argument("--out", help="output PNG (default RUN/figures/NAME.png)")
+        p.add_argument("--pdf", action="store_true", help="also write a PDF beside the PNG")
+        p.set_defaults(handler=func)
+        return p
+
+    fig("fig1", "Figure 1: tilted view, first and second extraction, the avalanche (a 90-sphere run)", cmd_fig1)
+    p3 = fig("fig3", "Figure 3: maps of z_i and E_i at chosen extraction numbers", cmd_fig3)
+    p3.add_argument("--n", type=int, nargs="+", help="extraction numbers (default 0 60 120 180 190 where reached, "
+                                                     "else five from 0 to n_c)")
+    p4 = fig("fig4", "Figure 4: consecutive frames of the collapse after the critical extraction", cmd_fig4)
+    p4.add_argument("--frames", type=int, default=6, help="number of frames (default 6)")
+    fig("fig5", "Figure 5: z_mean vs n and vs n/N0 for several runs, with the model (eq. 5)", cmd_fig5, multi=True)
+
+    f = sub.add_parser("fields", help="per-sphere z_i, E_i, psi6 and contact split at a snapshot, as CSV")
+    f.add_argument("run")
+    f.add_argument("--n", type=int, help="extraction number (default the last stored)")
+    f.add_argument("--out", help="CSV path (default RUN/fields_nXXXXX.csv)")
+    f.set_defaults(handler=cmd_fields)
+
+    mv = sub.add_parser("movie", help="MP4 of the whole run (one frame per extraction, then the collapse)")
+    mv.add_argument("run")
+    mv.add_argument("--colour", "--color", dest="colour", choices=("z", "E", "random"), default="z",
+                    help="colour by z_i (default), E_i or a random colour per sphere")
+    mv.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    mv.add_argument("--width", type=int, default=800, help="width in pixels (default 800)")
+    mv.add_argument("--out", help="MP4 path (default RUN/movie_COLOUR.mp4)")
+    mv.add_argument("--quiet", action="store_true", help="no progress bar")
+    mv.set_defaults(handler=cmd_movie)
+
+    ex = sub.add_parser("export", help="ParaView export: PVD collection of VTU files")
+    ex.add_argument("run")
+    ex.add_argument("--vtk", action="store_true", help="write VTK XML (PVD + VTU)")
+    ex.add_argument("--frame", choices=("world", "plane"), default="world",
+                    help="world (z up, floor tilted; default) or plane frame coordinates")
+    ex.add_argument("--no-frames", action="store_true", help="snapshots only, not the collapse frames")
+    ex.add_argument("--out", help="folder (default RUN/paraview)")
+    ex.add_argument("--quiet", action="store_true", help="no progress bar")
+    ex.set_defaults(handler=cmd_export)

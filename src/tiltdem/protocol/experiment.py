@@ -34,12 +34,19 @@ SUMMARY_KEYS = ("N0", "theta", "scale", "mu", "fence_height", "kn", "dt", "seed"
                 "regime", "n_extractions", "steps", "sim_time", "wall_time", "version")
 
 
-def build_scene(cfg: RunConfig) -> tuple[Scene, Fence]:
-    """The lattice on the tilted floor inside its fence, at rest; the removal box one d outside."""
+def lattice_and_fence(cfg: RunConfig) -> tuple[np.ndarray, Fence]:
+    """The initial lattice (N0, 3) [m] and the fence of a config."""
     d = cfg.diameter
     lattice = hexagonal_lattice(cfg.scale, d, gap=cfg.lattice_gap * d)
     fence = fence_for(lattice, cfg.scale, d, cfg.fence_height * d, cfg.fence_thickness * d, gap=cfg.fence_gap * d,
                       lattice_gap=cfg.lattice_gap * d)
+    return lattice, fence
+
+
+def build_scene(cfg: RunConfig) -> tuple[Scene, Fence]:
+    """The lattice on the tilted floor inside its fence, at rest; the removal box one d outside."""
+    d = cfg.diameter
+    lattice, fence = lattice_and_fence(cfg)
     scene = Scene(dt=cfg.dt, gravity=cfg.gravity_vector(), contact=cfg.contact_law(), skin=cfg.skin * d,
                   cundall=cfg.cundall_damping, vmax=cfg.vmax)
     scene.add_spheres(lattice, radius=cfg.radius, mass=cfg.mass)
