@@ -128,7 +128,8 @@ class Catalog:
                             (time.time(), h))
 
     def mark_done(self, h: str, summary: dict[str, Any], folder: str | Path, worker: str | None = None,
-                  started: float | None = None, finished: float | None = None) -> None:
+                  started: float | None = None, finished: float | None = None, attempts: int | None = None) -> None:
+        """Record a finished run (its folder already renamed into place); ``attempts`` None: one more."""
         folder = Path(folder)
         try:
             rel = str(folder.resolve().relative_to(self.root.resolve()))
@@ -139,8 +140,10 @@ class Catalog:
         for k in ("z0", "z_settle", "z_c", "r_m", "sim_time", "wall_time"):
             v = values[k]
             values[k] = None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
+        if attempts is None:
+            (attempts,) = self.db.execute("SELECT attempts + 1 FROM runs WHERE hash = ?", (h,)).fetchone()
         self._update(h, status="done", error=None, folder=rel, worker=worker, started=started,
-                     finished=finished or time.time(), summary=json.dumps(summary), **values)
+                     finished=finished or time.time(), summary=json.dumps(summary), attempts=attempts, **values)
 
     def mark_failed(self, h: str, error: str, attempts: int, final: bool, worker: str | None = None) -> None:
         """Record an attempt's error; the run goes back to pending if it is to be retried."""
@@ -179,8 +182,8 @@ class Catalog:
             summary = read_completed(runs_dir / h, h)
             if status == "done":
                 folder = self.root / row["folder"] if row["folder"] else runs_dir / h
-                if read_completed(folder, h) is None:
-                    self._update(h, status="pending")
+                if read_completed(folder, h) is None:  # its product is gone: start its count afresh
+                    self._update(h, status="pending", attempts=0)
                     counts["lost"] += 1
             elif summary is not None:
                 self.mark_done(h, summary, runs_dir / h)

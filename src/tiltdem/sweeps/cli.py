@@ -98,10 +98,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return _fail(str(exc))
     if args.dry_run:
-        print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}")
+        from .estimate import human, run_seconds, sweep_seconds
+
+        print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
+              f"estimated {human(sweep_seconds(sweep.runs))} on one core")
         for cfg in sweep.runs:
             d = cfg.model_dump()
-            print(f"  {cfg.config_hash()}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied) + f"  (N0 = {cfg.n0})")
+            print(f"  {cfg.config_hash()}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
+                  + f"  (N0 = {cfg.n0}, ~{human(run_seconds(cfg))})")
         return 0
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,

@@ -15,13 +15,13 @@ A sweep file is TOML::
     scale = [1, 2]
 
     [[points]]                     # and/or explicit points (each merged over [base], times the grid)
-    theta = 30
     mu = 0.5
 
 ``[[grid]]`` (an array of tables) gives a union of several grids. The runs are
-``base | point | grid combination``, for every point (or none), every combination of every grid
-(or none) and every seed; duplicates (same full config) are dropped. Every config is validated
-before anything runs: ``load_sweep`` raises ``ConfigError`` naming the bad parameter.
+``base | point | grid combination`` (a parameter may not be in both a point and a grid), for every
+point (or none), every combination of every grid (or none) and every seed; duplicates (same full
+config) are dropped. Every config is validated before anything runs: ``load_sweep`` raises
+``ConfigError`` naming the bad parameter.
 """
 
 from __future__ import annotations
@@ -107,8 +107,12 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
         points = [points]
     for g in grids:
         _check_fields("grid", g)
+    gridded = {k for g in grids for k in g}
     for p in points:
         _check_fields("points", p)
+        both = sorted(gridded & set(p))
+        if both:
+            raise ConfigError(both[0], "given in both [grid] and [[points]]; put it in one of them")
     combos: list[dict[str, Any]] = []
     for g in grids or [{}]:
         keys = list(g)

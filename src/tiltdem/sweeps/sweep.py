@@ -97,7 +97,7 @@ def _local_cluster(workers: int | None, dashboard: bool):
 
     n = workers or os.cpu_count() or 1
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
-                        dashboard_address=":0" if dashboard else None, silence_logs=logging.ERROR)
+                        dashboard_address=":0" if dashboard else None, silence_logs=logging.CRITICAL)  # errors go to the catalog
 
 
 def _error_text(exc: BaseException) -> str:
@@ -217,10 +217,10 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
                 if fut.status == "finished":
                     res = fut.result()
                     catalog.mark_done(h, res["summary"], res["folder"], res.get("worker"), res.get("started"),
-                                      res.get("finished"))
-                    catalog._update(h, attempts=attempts[h])
+                                      res.get("finished"), attempts=attempts[h])
                     report.done += 1
                     if bar:
+                        bar.set_postfix_str(f"{report.done} done, {report.failed} failed", refresh=False)
                         bar.update(1)
                 else:
                     try:
@@ -233,13 +233,12 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
                         report.failed += 1
                         log(f"run {h} failed ({attempts[h]} attempts): {type(exc).__name__}: {exc}")
                         if bar:
+                            bar.set_postfix_str(f"{report.done} done, {report.failed} failed", refresh=False)
                             bar.update(1)
                     else:
                         report.retried += 1
                         submit(h)
                     fut.release()
-                if bar:
-                    bar.set_postfix_str(f"{report.done} done, {report.failed} failed", refresh=True)
     except KeyboardInterrupt:
         report.interrupted = True
         client.cancel(list(futures))

@@ -1,0 +1,259 @@
+"""Sweeps on Dask: a tiny sweep on a local two-worker cluster, resuming, failures, the catalog, figures.
+
+The runs are 90-sphere runs with short stages (about a second each). Tests that need a cluster share
+one module-scoped two-worker cluster, created after the test that starts its own (so that no more
+than two worker processes exist at a time).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tiltdem.cli import main
+from tiltdem.errors import ConfigError
+from tiltdem.sweeps import Catalog, load_sweep, parse_sweep, phase_table, run_sweep
+from tiltdem.sweeps.sweep import WORKER_ENV
+
+TINY = {"scale": 1, "settle_time": 0.2, "shake_time": 0.2, "rest_time": 0.1, "interval": 0.3, "max_extractions": 5}
+THETAS = [20.0, 30.0]
+SEEDS = [1, 2, 3]
+# a run that raises: at 80 deg the front row rolls over the fence faster than vmax (NumericalInstability)
+FAILING = {"theta": 80.0, "vmax": 0.6}
+COMPARED = ["hash", "status", "attempts", "folder", "theta", "scale", "seed", "N0", "z0", "z_settle", "N_out0", "n_c",
+            "n_s", "z_c", "r_m", "regime", "n_extractions", "steps", "sim_time"]
+
+
+def tiny_toml(path: Path, name: str = "tiny", points: list[dict] | None = None, seeds=SEEDS) -> Path:
+    lines = ["[sweep]", f'name = "{name}"', f"seeds = {list(seeds)}", "", "[base]"]
+    lines += [f"{k} = {v}" for k, v in TINY.items()]
+    if points is None:
+        lines += ["", "[grid]", f"theta = {THETAS}"]
+    for p in points or []:
+        lines += ["", "[[points]]"] + [f"{k} = {v}" for k, v in p.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def table(folder: Path):
+    df = Catalog(folder).frame()
+    return df[COMPARED].sort_values("hash").reset_index(drop=True)
+
+
+# ---------------------------------------------------------------------- sweep files (no cluster)
+def test_sweep_file_expands_grid_points_and_seeds(tmp_path):
+    sw = parse_sweep({"sweep": {"name": "x", "seeds": [1, 2]}, "base": {"scale": 1, "mu": 0.5},
+                      "grid": {"theta": [20, 25], "fence_height": [0.17, 0.2]},
+                      "points": [{"kn": 1e4}, {"kn": 2e4}]}, out=tmp_path)
+    assert len(sw) == 2 * 2 * 2 * 2
+    assert set(sw.varied) == {"theta", "fence_height", "kn", "seed"}
+    assert all(r.mu == 0.5 for r in sw.runs)
+    # a union of grids, with a duplicate config counted once; seeds as a range
+    sw = parse_sweep({"sweep": {"seeds": {"from": 3, "count": 2}},
+                      "grid": [{"theta": [20, 25]}, {"theta": [25, 30]}]}, out=tmp_path)
+    assert len(sw) == 3 * 2 and sorted({r.seed for r in sw.runs}) == [3, 4]
+    assert len({r.config_hash() for r in sw.runs}) == len(sw)
+
+
+@pytest.mark.parametrize("data,parameter", [
+    ({"grid": {"theta": [20, 95]}}, "theta"),
+    ({"base": {"scale": 0}}, "scale"),
+    ({"grid": {"thetaa": [20]}}, "thetaa"),
+    ({"grid": {"seed": [1, 2]}}, "grid.seed"),
+    ({"sweep": {"seeds": [-1]}}, "seeds"),
+    ({"sweep": {"speed": 2}}, "sweep.speed"),
+    ({"points": [{"kn": 1e4, "dt": 1e-3}]}, "dt"),
+    ({"grid": {"theta": [20]}, "points": [{"theta": 30}]}, "theta"),
+])
+def test_bad_sweep_files_name_the_parameter(data, parameter, tmp_path):
+    with pytest.raises(ConfigError) as exc:
+        parse_sweep(data, out=tmp_path)
+    assert exc.value.parameter == parameter
+
+
+def test_cli_refuses_a_bad_sweep_before_any_work(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[sweep]\nname = "bad"\n[grid]\ntheta = [20, 95]\n')
+    code = main(["sweep", str(bad), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert err.startswith("tiltdem: error: theta:") and "(0, 90) deg" in err
+    assert not (tmp_path / "out").exists()
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+    good = tiny_toml(tmp_path / "good.toml")
+    assert main(["sweep", str(good), "--out", str(tmp_path / "dry"), "--dry-run"]) == 0
+    assert "6 runs" in capsys.readouterr().out and not (tmp_path / "dry").exists()
+
+
+# ---------------------------------------------------------------------- a sweep on its own local cluster
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The tiny sweep run straight through on its own local cluster of two workers."""
+    root = tmp_path_factory.mktemp("sweeps")
+    toml = tiny_toml(root / "tiny.toml")
+    t0 = time.perf_counter()
+    report = run_sweep(toml, out=root / "ref", workers=2, progress=False, log=lambda m: None)
+    return {"root": root, "toml": toml, "folder": root / "ref", "report": report, "seconds": time.perf_counter() - t0}
+
+
+def test_tiny_sweep_on_a_local_two_worker_cluster(reference):
+    r = reference["report"]
+    assert (r.total, r.submitted, r.done, r.failed) == (6, 6, 6, 0)
+    assert r.counts == {"pending": 0, "running": 0, "done": 6, "failed": 0}
+    df = Catalog(reference["folder"]).frame()
+    assert len(df["worker"].unique()) == 2  # both workers ran something
+    assert set(df["regime"]) <= {"none", "triggered", "instant"}
+    assert (reference["folder"] / "sweep.toml").read_text() == reference["toml"].read_text()
+
+
+def test_the_same_sweep_again_does_no_work(reference):
+    folder = reference["folder"]
+    stamps = {p: p.stat().st_mtime_ns for p in (folder / "runs").glob("*/summary.json")}
+    before = table(folder)
+    r = run_sweep(reference["toml"], out=folder, workers=2, progress=False, log=lambda m: None)
+    assert (r.submitted, r.skipped, r.done) == (0, 6, 0)
+    assert r.elapsed < 5  # no cluster was started
+    assert {p: p.stat().st_mtime_ns for p in (folder / "runs").glob("*/summary.json")} == stamps
+    assert table(folder).equals(before)
+
+
+def test_catalog_says_what_the_run_folders_say(reference):
+    folder = reference["folder"]
+    df = Catalog(folder).frame(status="done")
+    assert len(df) == 6
+    assert sorted(p.name for p in (folder / "runs").iterdir()) == sorted(df["hash"])  # no partial folder left
+    for row in df.to_dict("records"):
+        run = folder / row["folder"]
+        assert run.name == row["hash"]
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["status"] == "completed" and summary["config_hash"] == row["hash"]
+        for key in ("theta", "seed", "N0", "regime", "n_extractions", "steps"):
+            assert summary[key] == row[key], key
+        for key in ("z0", "r_m", "z_c", "n_c", "n_s"):
+            a, b = summary[key], row[key]
+            assert (a is None and b != b) or a == pytest.approx(b), key
+        n_rows = len((run / "extractions.csv").read_text().strip().splitlines()) - 1
+        assert n_rows == row["n_extractions"] + 1
+    # SQL queries from Python
+    cat = Catalog(folder)
+    assert len(cat.frame(where="theta > ? AND seed = 1", params=(25.0,))) == 1
+    assert cat.counts()["done"] == 6
+
+
+# ---------------------------------------------------------------------- on a shared two-worker cluster
+@pytest.fixture(scope="module")
+def client(reference):
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def test_killed_sweep_restarts_to_the_same_catalog(reference, client, tmp_path):
+    folder = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "tiltdem", "sweep", str(reference["toml"]), "--out", str(folder), "--quiet",
+           "--scheduler", client.scheduler.address]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    db = folder / "catalog.sqlite"
+    done = 0
+    deadline = time.time() + 60
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            if db.exists():
+                try:
+                    with sqlite3.connect(db, timeout=1) as con:
+                        done = con.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+                except sqlite3.OperationalError:
+                    pass
+                if done >= 1:
+                    break
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the sweep's client dies mid-way, like kill -9
+        proc.wait()
+    assert 1 <= done < 6, proc.stderr.read().decode()
+    status = dict(sqlite3.connect(db).execute("SELECT status, COUNT(*) FROM runs GROUP BY status").fetchall())
+    assert status.get("done", 0) < 6
+    r = run_sweep(reference["toml"], out=folder, client=client, progress=False, log=lambda m: None)
+    assert r.counts == {"pending": 0, "running": 0, "done": 6, "failed": 0}
+    assert r.submitted + r.skipped <= 6 and r.skipped >= 1  # finished work was not redone
+    assert table(folder).equals(table(reference["folder"]))
+
+
+def test_a_failing_run_is_recorded_retried_once_and_the_others_finish(reference, client, tmp_path, capsys):
+    toml = tiny_toml(tmp_path / "fail.toml", name="fail", points=[{"theta": t} for t in THETAS] + [FAILING], seeds=[1])
+    folder = tmp_path / "fail"
+    code = main(["sweep", str(toml), "--out", str(folder), "--quiet", "--scheduler", client.scheduler.address])
+    assert code == 1  # some runs failed
+    df = Catalog(folder).frame()
+    bad = df[df["theta"] == 80.0]
+    assert len(bad) == 1 and bad["status"].iloc[0] == "failed" and bad["attempts"].iloc[0] == 2
+    assert "NumericalInstability" in bad["error"].iloc[0]
+    good = df[df["theta"] != 80.0]
+    assert len(good) == 2 and (good["status"] == "done").all()
+    # done rows are the same as the reference sweep's for the same configs
+    ref = table(reference["folder"]).set_index("hash")
+    for h in good["hash"]:
+        assert h in ref.index
+    assert not any(p.name.startswith(bad["hash"].iloc[0]) and ".partial-" not in p.name
+                   for p in (folder / "runs").iterdir())  # no finished folder for the failed run
+    # a second call leaves failed runs alone; --retry-failed tries again
+    r = run_sweep(toml, out=folder, client=client, progress=False, log=lambda m: None)
+    assert r.submitted == 0
+    r = run_sweep(toml, out=folder, client=client, progress=False, log=lambda m: None, retry_failed=True)
+    assert (r.submitted, r.failed) == (1, 1)
+
+
+def test_catalog_follows_lost_and_orphaned_folders(reference, client, tmp_path):
+    import shutil
+
+    folder = tmp_path / "copy"
+    shutil.copytree(reference["folder"], folder)
+    (folder / "catalog.lock").unlink()
+    hashes = sorted(table(folder)["hash"])
+    with sqlite3.connect(folder / "catalog.sqlite") as con:  # the client died between rename and commit
+        con.execute("UPDATE runs SET status = 'running', attempts = 0 WHERE hash = ?", (hashes[0],))
+    shutil.rmtree(folder / "runs" / hashes[1])  # a run folder lost
+    (folder / "runs" / f"{hashes[2]}.partial-deadbeef").mkdir()  # a half-written attempt
+    r = run_sweep(reference["toml"], out=folder, client=client, progress=False, log=lambda m: None)
+    assert (r.submitted, r.done, r.skipped) == (1, 1, 5)
+    assert table(folder).equals(table(reference["folder"]))
+    assert not list((folder / "runs").glob("*.partial-*"))
+
+
+def test_phases_figures_and_catalog_commands(reference, tmp_path, capsys):
+    folder = reference["folder"]
+    t = phase_table(Catalog(folder).frame())
+    assert list(t["theta"]) == THETAS and (t["runs"] == 3).all()
+    fr = t[["frac_none", "frac_triggered", "frac_instant"]].sum(axis=1)
+    assert fr.to_numpy() == pytest.approx(1.0)
+    assert main(["phases", str(folder)]) == 0
+    assert "frac_triggered" in capsys.readouterr().out
+    assert main(["catalog", str(folder)]) == 0
+    assert "done: 6" in capsys.readouterr().out
+    for fig in ("fig2", "fig6", "fig7", "fig8", "fig9"):
+        out = tmp_path / f"{fig}.png"
+        assert main([fig, str(folder), "--out", str(out)]) == 0
+        assert out.stat().st_size > 5000
+    assert main(["fig2", str(tmp_path / "nowhere")]) == 2
+
+
+def test_load_sweep_reads_the_shipped_files():
+    shipped = sorted((Path(__file__).parent.parent / "sweeps").glob("*.toml"))
+    assert shipped
+    for path in shipped:
+        sw = load_sweep(path)
+        assert len(sw) >= 2 and sw.name == path.stem
