@@ -193,6 +193,29 @@ def test_killed_sweep_restarts_to_the_same_catalog(reference, client, tmp_path):
     assert table(folder).equals(table(reference["folder"]))
 
 
+def test_ctrl_c_puts_running_runs_back_to_pending_and_resumes(reference, client, tmp_path, capsys):
+    folder = tmp_path / "ctrl-c"
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 1.5)
+    try:
+        code = main(["sweep", str(reference["toml"]), "--out", str(folder), "--quiet",
+                     "--scheduler", client.scheduler.address])
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert code == 130
+    counts = Catalog(folder).counts()
+    assert counts["running"] == 0 and counts["failed"] == 0 and counts["done"] + counts["pending"] == 6
+    assert counts["pending"] >= 1
+    r = run_sweep(reference["toml"], out=folder, client=client, progress=False, log=lambda m: None)
+    assert r.counts["done"] == 6
+    assert table(folder).equals(table(reference["folder"]))
+
+
 def test_a_failing_run_is_recorded_retried_once_and_the_others_finish(reference, client, tmp_path, capsys):
     toml = tiny_toml(tmp_path / "fail.toml", name="fail", points=[{"theta": t} for t in THETAS] + [FAILING], seeds=[1])
     folder = tmp_path / "fail"
