@@ -86,7 +86,7 @@ def main() -> None:
         print(f"  Dask {k} worker(s), cold: {t_cold:.1f} s")
         t0 = time.perf_counter()
         cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
-                               dashboard_address=None, silence_logs=logging.CRITICAL)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL)
         client = Client(cluster)
         client.run(warm_task)
         t_start = time.perf_counter() - t0

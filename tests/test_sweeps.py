@@ -155,7 +155,7 @@ def client(reference):
     from distributed import Client, LocalCluster
 
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=":0", silence_logs=logging.ERROR)
     c = Client(cluster)
     yield c
     c.close()
@@ -194,19 +194,33 @@ def test_killed_sweep_restarts_to_the_same_catalog(reference, client, tmp_path):
 
 
 def test_ctrl_c_puts_running_runs_back_to_pending_and_resumes(reference, client, tmp_path, capsys):
+    import threading
+
     folder = tmp_path / "ctrl-c"
+    db = folder / "catalog.sqlite"
+    sent = []
 
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
+    def ctrl_c_after_the_first_run():
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            if db.exists():
+                try:
+                    with sqlite3.connect(db, timeout=1) as con:
+                        done = con.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+                except sqlite3.OperationalError:
+                    done = 0
+                if 1 <= done < 6:
+                    os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C does
+                    sent.append(done)
+                    return
+            time.sleep(0.02)
 
-    old = signal.signal(signal.SIGALRM, interrupt)
-    signal.setitimer(signal.ITIMER_REAL, 1.5)
-    try:
-        code = main(["sweep", str(reference["toml"]), "--out", str(folder), "--quiet",
-                     "--scheduler", client.scheduler.address])
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
+    t = threading.Thread(target=ctrl_c_after_the_first_run)
+    t.start()
+    code = main(["sweep", str(reference["toml"]), "--out", str(folder), "--quiet",
+                 "--scheduler", client.scheduler.address])
+    t.join()
+    assert sent
     assert code == 130
     counts = Catalog(folder).counts()
     assert counts["running"] == 0 and counts["failed"] == 0 and counts["done"] + counts["pending"] == 6
@@ -280,3 +294,30 @@ def test_load_sweep_reads_the_shipped_files():
     for path in shipped:
         sw = load_sweep(path)
         assert len(sw) >= 2 and sw.name == path.stem
+
+
+def test_a_lost_worker_loses_nothing(reference, client, tmp_path):
+    """A worker process killed mid-run: Dask gives its run to another worker (the nanny restarts the
+    dead one) and the sweep ends with the reference catalog."""
+    import threading
+
+    folder = tmp_path / "lost"
+    pids = client.run(os.getpid)  # worker address -> pid
+    killed = []
+
+    def kill_first_busy_worker():
+        deadline = time.time() + 30
+        while time.time() < deadline and not killed:
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy and list((folder / "runs").glob("*.partial-*")):
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                killed.append(busy[0])
+            time.sleep(0.05)
+
+    t = threading.Thread(target=kill_first_busy_worker)
+    t.start()
+    r = run_sweep(reference["toml"], out=folder, client=client, progress=False, log=lambda m: None)
+    t.join()
+    assert killed
+    assert r.counts == {"pending": 0, "running": 0, "done": 6, "failed": 0}
+    assert table(folder).equals(table(reference["folder"]))

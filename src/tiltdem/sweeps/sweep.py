@@ -92,12 +92,12 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     return catalog, runs_dir, fixed
 
 
-def _local_cluster(workers: int | None, dashboard: bool):
+def _local_cluster(workers: int | None):
     from distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
-                        dashboard_address=":0" if dashboard else None, silence_logs=logging.CRITICAL)  # errors go to the catalog
+                        dashboard_address=":0", silence_logs=logging.CRITICAL)  # errors go to the catalog
 
 
 def _error_text(exc: BaseException) -> str:
@@ -170,7 +170,7 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
         if scheduler:
             client = Client(scheduler, timeout="30s")
         else:
-            cluster = _local_cluster(workers, dashboard=importlib.util.find_spec("bokeh") is not None)
+            cluster = _local_cluster(workers)
             client = Client(cluster)
     if importlib.util.find_spec("bokeh") is not None or scheduler:
         report.dashboard = client.dashboard_link
@@ -206,10 +206,11 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
                 done, _ = wait(list(futures), timeout=0.5, return_when="FIRST_COMPLETED")
             except TimeoutError:  # distributed's TimeoutError is the builtin one
                 done = set()
-            for h in set(futures.values()) - running:  # a run has started when its partial folder appears
-                if any(runs_dir.glob(f"{h}{PARTIAL}*")):
-                    catalog.mark_running(h)
-                    running.add(h)
+            # a run has started when its partial folder appears
+            started = {name.split(PARTIAL)[0] for name in os.listdir(runs_dir) if PARTIAL in name}
+            for h in (started & set(futures.values())) - running:
+                catalog.mark_running(h)
+                running.add(h)
             for fut in done:
                 h = futures.pop(fut)
                 running.discard(h)
