@@ -26,7 +26,8 @@ RUN_FLAGS = {
     "fence_height": (float, "fence height h/d in (0, 1]"),
     "kn": (float, "normal contact stiffness kn [N/m] > 0"),
     "seed": (int, "seed of the extraction order >= 0"),
-    "interval": (float, "time between extractions [s] > 0"),
+    "interval": (float, "time between extractions [s] > 0, or 'adaptive': as soon as the pile is at rest "
+                        "(at most the config's interval, 3 s by default)"),
     "max_extractions": (int, "stop after this many extractions"),
     "dt": (float, "time step [s]"),
 }
@@ -40,7 +41,10 @@ def _parser() -> argparse.ArgumentParser:
                        description="Run the paper's protocol (settle, shake, rest, extractions until the avalanche).")
     r.add_argument("config", nargs="?", help="optional TOML file of run parameters (flags override it)")
     for name, (typ, help_) in RUN_FLAGS.items():
-        r.add_argument("--" + name.replace("_", "-"), dest=name, type=_typed(name, typ), default=None, help=help_)
+        conv = _interval if name == "interval" else _typed(name, typ)
+        r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=help_)
+    r.add_argument("--resume", metavar="RUN", default=None,
+                   help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit)")
     r.add_argument("--out", default=None, help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed})")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(handler=cmd_run)
@@ -73,6 +77,15 @@ def _typed(name: str, typ):
     return convert
 
 
+def _interval(text: str):
+    if text.strip().lower() == "adaptive":
+        return "adaptive"
+    try:
+        return _typed("interval", float)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"interval must be a number or 'adaptive', got {text!r}") from None
+
+
 def _fail(message: str) -> int:
     print(f"tiltdem: error: {message}", file=sys.stderr)
     return 2
@@ -84,18 +97,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .storage.output import check_writable
 
     overrides = {name: getattr(args, name) for name in RUN_FLAGS}
+    if overrides["interval"] == "adaptive":
+        overrides["interval"] = None
+        overrides["adaptive_interval"] = True
     try:
-        if args.config:
-            cfg = RunConfig.from_toml(args.config, **overrides)
+        if args.resume:
+            out, exp = _resume(args, overrides)
+            cfg = exp.cfg
         else:
-            cfg = RunConfig.build(**overrides)
-        out = Path(args.out) if args.out else Path("runs") / f"s{cfg.scale}-theta{cfg.theta:g}-mu{cfg.mu:g}-seed{cfg.seed}"
-        check_writable(out)
+            if args.config:
+                cfg = RunConfig.from_toml(args.config, **overrides)
+            else:
+                cfg = RunConfig.build(**overrides)
+            out = Path(args.out) if args.out else Path("runs") / f"s{cfg.scale}-theta{cfg.theta:g}-mu{cfg.mu:g}-seed{cfg.seed}"
+            check_writable(out)
+            exp = None
     except ConfigError as exc:
         return _fail(str(exc))
     print(f"tiltdem {__version__}: N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
-          f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, seed = {cfg.seed} -> {out}")
-    exp = Experiment(cfg)
+          f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, seed = {cfg.seed}"
+          f"{', adaptive interval' if cfg.adaptive_interval else ''} -> {out}")
+    if exp is None:
+        exp = Experiment(cfg)
+    else:
+        print(f"resuming after extraction {exp._resume['n']} (t = {exp.scene.time:.1f} s)")
     bar = None if args.quiet else _ProgressBar(cfg)
     try:
         result = exp.run(out, progress=None if bar is None else bar.update)
@@ -120,6 +145,43 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"wall time = {s['wall_time']:.1f} s")
     print(f"wrote {out}/summary.json, extractions.csv, run.h5")
     return 0
+
+
+def _resume(args: argparse.Namespace, overrides: dict):
+    """The folder and an Experiment ready to continue it; ConfigError for anything that does not fit."""
+    import json
+
+    from .config import RunConfig
+    from .protocol.experiment import Experiment
+    from .storage.checkpoint import CheckpointError
+
+    out = Path(args.resume)
+    if args.out and Path(args.out) != out:
+        raise ConfigError("out", "--resume continues the run in its own folder; drop --out")
+    summary = out / "summary.json"
+    if summary.exists():
+        try:
+            status = json.loads(summary.read_text()).get("status")
+        except json.JSONDecodeError:
+            status = None
+        if status == "completed":
+            raise ConfigError("resume", f"{out} is a completed run: nothing to resume")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    config = None
+    try:
+        if args.config or given:
+            import h5py
+
+            with h5py.File(out / "run.h5", "r") as h5:
+                stored = json.loads(h5.attrs["config"])
+            base = RunConfig.from_toml(args.config).model_dump() if args.config else stored
+            config = RunConfig.build(**{**base, **given})
+        exp = Experiment.resume(out, config)
+    except CheckpointError as exc:
+        raise ConfigError("resume", str(exc)) from None
+    except (OSError, KeyError) as exc:
+        raise ConfigError("resume", f"{out}: not a readable run folder ({exc})") from None
+    return out, exp
 
 
 def _fmt3(x) -> str:

@@ -61,7 +61,14 @@ class RunConfig(BaseModel):
     shake_velocity: float = Field(0.1, ge=0.0, le=10.0, description="shake velocity amplitude v0 [m/s]")
     shake_period: float = Field(1.0, gt=0.0, le=1e4, description="shake period T [s]")
     rest_time: float = Field(1.0, ge=0.0, le=1e4, description="rest after the shake [s]")
-    interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions [s]")
+    interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions (the cap when adaptive) [s]")
+    adaptive_interval: bool = Field(False, description="extract as soon as the pile is at rest (rest_* criteria) [-]")
+    rest_min_time: float = Field(0.5, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]")
+    rest_window: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: the rest criteria must hold this long [s]")
+    rest_speed: float = Field(1e-3, gt=0.0, le=10.0, description="adaptive: fastest free sphere slower than this [m/s]")
+    rest_kinetic_energy: float = Field(1e-10, gt=0.0, le=1.0,
+                                       description="adaptive: mean kinetic energy per sphere below this [J]")
+    rest_check_every: float = Field(0.02, gt=0.0, le=1.0, description="adaptive: how often the criteria are checked [s]")
     extraction_speed: float = Field(0.5, gt=0.0, le=100.0,
                                     description="imposed speed of an extracted sphere, normal to the floor [m/s]")
     max_extractions: int | None = Field(None, ge=0,
@@ -70,6 +77,9 @@ class RunConfig(BaseModel):
     stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval")
     contact_threshold: float = Field(0.0, ge=0.0, le=1e-3, description="overlap above which a contact counts in z [m]")
     seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the extraction order [-]")
+
+    # --- restarts
+    checkpoint_every: int = Field(5, ge=0, le=10**6, description="write a checkpoint every k extractions (0: never) [-]")
 
     # --- output
     snapshot_every: int = Field(1, ge=1, description="store a snapshot every k-th extraction (1: every one, for movies) [-]")
@@ -85,6 +95,13 @@ class RunConfig(BaseModel):
         for name in ("extraction_speed", "shake_velocity"):
             if getattr(self, name) >= self.vmax:
                 raise ValueError(f"{name} = {getattr(self, name):g} m/s must be below vmax = {self.vmax:g} m/s")
+        return self
+
+    @model_validator(mode="after")
+    def _check_rest(self) -> "RunConfig":
+        if self.adaptive_interval and self.rest_min_time + self.rest_window > self.interval:
+            raise ValueError(f"rest_min_time + rest_window = {self.rest_min_time + self.rest_window:g} s must not exceed "
+                             f"interval = {self.interval:g} s (the adaptive interval's cap)")
         return self
 
     @model_validator(mode="after")

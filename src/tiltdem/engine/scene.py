@@ -265,14 +265,16 @@ class Scene:
         self.trace = np.zeros((capacity, 3))
 
     def run(self, time: float | None = None, steps: int | None = None, chunk: int = 0,
-            callback: Callable[["Scene"], None] | None = None) -> None:
+            callback: Callable[["Scene"], bool | None] | None = None) -> int:
         """Advance by ``time`` [s] (rounded to whole steps) or ``steps``. With ``chunk`` > 0 the loop
-        returns to Python every ``chunk`` steps to call ``callback(scene)`` (progress, checks)."""
+        returns to Python every ``chunk`` steps to call ``callback(scene)`` (progress, checks); a
+        callback that returns True stops the run there. Returns the number of steps done."""
         if (time is None) == (steps is None):
             raise ValueError("give exactly one of time or steps")
         if steps is None:
             steps = int(round(time / self.dt))
         remaining = int(steps)
+        total = remaining
         chunk = remaining if chunk <= 0 else chunk
         while remaining > 0:
             todo = min(chunk, remaining)
@@ -288,8 +290,9 @@ class Scene:
                     f"numerical instability at step {self.step} (t = {self.time:.6f} s): sphere {i} has "
                     f"velocity {self.vel[i].tolist()} m/s at {self.pos[i].tolist()} m; reduce dt or check the "
                     f"contact stiffness", sphere=i, step=self.step)
-            if callback is not None:
-                callback(self)
+            if callback is not None and callback(self):
+                break
+        return total - remaining
 
     def _run_compiled(self, n_steps: int) -> int:
         return L.run_steps(
@@ -301,6 +304,30 @@ class Scene:
             self.floor_z, self.floor_shear, self.floor_fn, self.floor_ft,
             self.box_lo, self.box_hi, self.box_moves, self.box_disp, self.plate_shear, self.plate_normal,
             self.plate_fn, self.plate_ft, self.cand_s, self.cand_p, self.trace)
+
+    # ------------------------------------------------------------------ exact restarts
+    def state(self) -> dict[str, np.ndarray]:
+        """Copies of every array the loop reads or writes (springs, lists, counters, ...): with
+        ``load_state`` on a scene built the same way, the run continues bit for bit."""
+        out = {name: value.copy() for name, value in vars(self).items() if isinstance(value, np.ndarray)}
+        out["_skin"] = np.array(np.nan if self._skin is None else self._skin)
+        return out
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore ``state()``; refuses arrays that do not belong to this scene."""
+        mine = {name for name, value in vars(self).items() if isinstance(value, np.ndarray)}
+        missing = mine - set(state)
+        if missing:
+            raise ValueError(f"scene state lacks {sorted(missing)}")
+        for name in mine:
+            old, new = getattr(self, name), np.asarray(state[name])
+            if new.dtype != old.dtype or (new.ndim != old.ndim):
+                raise ValueError(f"scene state array {name!r} has dtype {new.dtype}/{new.ndim}-d, expected {old.dtype}")
+            if name not in ("trace",) and not name.startswith(("pair_", "tmp_")) and new.shape != old.shape:
+                raise ValueError(f"scene state array {name!r} has shape {new.shape}, expected {old.shape}")
+            setattr(self, name, new.copy())
+        skin = float(state["_skin"])
+        self._skin = None if np.isnan(skin) else skin
 
     # ------------------------------------------------------------------ reading
     @property

@@ -79,10 +79,17 @@ class Experiment:
         self.snapshots_kept: list[dict[str, Any]] = []
         self._recent: deque[dict[str, Any]] = deque(maxlen=max(1, config.snapshots_before_avalanche))
         self._trace_every = max(1, int(round(config.trace_interval / config.dt)))
-        self._chunk = max(1, int(round(config.frame_interval / config.dt)))
-        if self._chunk % self._trace_every:
-            self._chunk = max(self._trace_every, self._chunk - self._chunk % self._trace_every)
+        # the loop returns to Python every _chunk steps (frames, progress) and, for the adaptive
+        # interval, every _check steps; both are whole multiples of the trace sampling, and
+        # _chunk of _check, so that frames fall on checks
+        self._check = self._multiple(int(round(config.rest_check_every / config.dt)), self._trace_every)
+        self._chunk = self._multiple(int(round(config.frame_interval / config.dt)), self._trace_every)
+        if config.adaptive_interval:
+            self._chunk = self._multiple(self._chunk, self._check)
         self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
+        self._resume: dict[str, Any] | None = None  # set by ``Experiment.resume``
+        self._wall_before = 0.0  # wall time spent before a resume [s]
+        self.resumes = 0
         self.progress: Callable[[dict[str, Any]], None] | None = None
         self._t_wall0 = 0.0
         self.z_settle: float | None = None  # z at the end of settling (the z_c of instant avalanches)
@@ -91,20 +98,61 @@ class Experiment:
         self._frames: deque[list[dict[str, Any]]] = deque(maxlen=max(1, config.collapse_intervals))
         self._frames_n = -1
 
+    @staticmethod
+    def _multiple(steps: int, of: int) -> int:
+        """``steps`` rounded down to a whole multiple of ``of`` (at least ``of``)."""
+        return max(of, steps - steps % of)
+
     # ------------------------------------------------------------------ running
-    def _advance(self, duration: float, label: str, n: int) -> None:
-        steps = int(round(duration / self.cfg.dt))
+    def at_rest(self) -> bool:
+        """The adaptive interval's criterion at this instant: the fastest free (not imposed) sphere
+        is slower than ``rest_speed`` and their mean kinetic energy (translation + rotation) is below
+        ``rest_kinetic_energy``. True when no free sphere is left."""
+        sc = self.scene
+        free = (sc.active == 1) & (sc.imposed == 0)
+        if not free.any():
+            return True
+        v2 = (sc.vel[free] ** 2).sum(axis=1)
+        w2 = (sc.omega[free] ** 2).sum(axis=1)
+        ke = 0.5 * (sc.mass[free] * v2 + sc.inertia[free] * w2).mean()
+        return bool(v2.max() < self.cfg.rest_speed ** 2 and ke < self.cfg.rest_kinetic_energy)
 
-        def tick(scene: Scene) -> None:
-            m = int(scene.counters[L.C_TRACE_N])
-            if self.writer is not None:
-                self.writer.add_trace(scene.trace[:m].copy())
-            scene.counters[L.C_TRACE_N] = 0
-            self._record_frame(n)
-            if self.progress is not None:
-                self.progress({"t": scene.time, "n": n, "stage": label, "step": scene.step})
+    def _advance(self, duration: float, label: str, n: int, adaptive: bool = False) -> None:
+        """Run ``duration`` [s]; with ``adaptive``, stop early once the pile has been at rest for
+        ``rest_window`` and at least ``rest_min_time`` has passed."""
+        cfg = self.cfg
+        steps = int(round(duration / cfg.dt))
+        start = self.scene.step
+        min_steps = int(round(cfg.rest_min_time / cfg.dt))
+        window = int(round(cfg.rest_window / cfg.dt))
+        rest_since: list[int | None] = [None]
 
-        self.scene.run(steps=steps, chunk=self._chunk, callback=tick)
+        def tick(scene: Scene) -> bool:
+            done = scene.step - start
+            if done % self._chunk == 0:
+                self._flush_trace()
+                self._record_frame(n)
+                if self.progress is not None:
+                    self.progress({"t": scene.time, "n": n, "stage": label, "step": scene.step})
+            if not adaptive:
+                return False
+            if self.at_rest():
+                if rest_since[0] is None:
+                    rest_since[0] = scene.step
+            else:
+                rest_since[0] = None
+            return done >= min_steps and rest_since[0] is not None and scene.step - rest_since[0] >= window
+
+        self.scene.run(steps=steps, chunk=self._check if adaptive else self._chunk, callback=tick)
+        self._flush_trace()
+
+    def _flush_trace(self) -> None:
+        """Move the loop's kinetic-energy trace buffer to the run file."""
+        sc = self.scene
+        m = int(sc.counters[L.C_TRACE_N])
+        if self.writer is not None and m:
+            self.writer.add_trace(sc.trace[:m].copy())
+        sc.counters[L.C_TRACE_N] = 0
 
     def _record_frame(self, n: int) -> None:
         """Keep a frame (id, position, velocity, z_i, E_i) in memory for the interval after extraction n."""
@@ -171,7 +219,12 @@ class Experiment:
         self.progress = progress
         self._t_wall0 = wallclock.perf_counter()
         if out is not None:
-            self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
+            if self._resume is not None:
+                header = (cfg.model_dump_json(), cfg.config_hash(), __version__)
+                self.writer = RunWriter.reopen(out, len(self.rows), self.scene.time,
+                                               fallback={"header": header, "rows": self.rows})
+            else:
+                self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
         try:
             self._protocol()
         except KeyboardInterrupt:
@@ -181,11 +234,16 @@ class Experiment:
             self._finish("failed", f"{type(exc).__name__}: {exc}")
             raise
         summary = self._finish("completed", None)
+        if self.writer is not None:  # a finished run needs no restart
+            (self.writer.folder / "checkpoint.npz").unlink(missing_ok=True)
         return RunResult(self.rows, summary, Path(out) if out is not None else None, self.snapshots_kept)
 
     def _protocol(self) -> None:
         cfg = self.cfg
         sc = self.scene
+        if self._resume is not None:
+            self._extractions(int(self._resume["n"]))
+            return
         n0 = sc.n_spheres
         self._advance(cfg.settle_time, "settle", 0)
         z, _, _ = scene_fields(sc, cfg.contact_threshold)
@@ -198,7 +256,13 @@ class Experiment:
         self._advance(cfg.shake_time, "shake", 0)
         self._advance(cfg.rest_time, "rest", 0)
         self._add_row(self._measure(0, n0, 0, -1))
-        n = 0
+        self._maybe_checkpoint(0)
+        self._extractions(0)
+
+    def _extractions(self, n: int) -> None:
+        """Extractions n + 1, n + 2, ... until the avalanche, max_extractions or an empty box."""
+        cfg = self.cfg
+        sc = self.scene
         while not self._should_stop(n):
             candidates = self.inside_ids()
             if candidates.size == 0:
@@ -208,8 +272,60 @@ class Experiment:
             step_start = sc.step
             sc.impose_velocity(chosen, (0.0, 0.0, cfg.extraction_speed), remove_above=cfg.radius + cfg.diameter)
             n_in = self.n_in_system()  # just after the extraction, without the extracted sphere
-            self._advance(cfg.interval, "extract", n)
+            self._advance(cfg.interval, "extract", n, adaptive=cfg.adaptive_interval)
             self._add_row(self._measure(n, n_in, step_start, chosen))
+            self._maybe_checkpoint(n)
+
+    # ------------------------------------------------------------------ checkpoints
+    def _maybe_checkpoint(self, n: int) -> None:
+        every = self.cfg.checkpoint_every
+        if self.writer is None or every == 0 or n % every != 0 or self._should_stop(n):
+            return
+        self.write_checkpoint(n)
+
+    def write_checkpoint(self, n: int) -> Path:
+        """Everything needed to continue after extraction n's interval, bit for bit (storage.checkpoint)."""
+        from ..storage.checkpoint import write_checkpoint
+
+        meta = {"version": __version__, "config_hash": self.cfg.config_hash(), "config": self.cfg.model_dump(mode="json"),
+                "n": n, "step": self.scene.step, "rng": self.rng.bit_generator.state, "rows": self.rows,
+                "z_settle": self.z_settle, "n_out_settle": self.n_out_settle, "frames_n": self._frames_n,
+                "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0, "resumes": self.resumes}
+        return write_checkpoint(self.writer.folder, self.scene.state(), meta, list(self._recent),
+                                [list(group) for group in self._frames])
+
+    @classmethod
+    def resume(cls, folder: str | Path, config: RunConfig | None = None) -> "Experiment":
+        """An experiment set to continue the run in ``folder`` from its checkpoint. ``config``, if
+        given, must be the run's own (same hash); the checkpoint must come from this tiltdem version."""
+        from ..storage.checkpoint import CheckpointError, read_checkpoint
+
+        folder = Path(folder)
+        scene_state, meta, recent, frames = read_checkpoint(folder)
+        if meta["version"] != __version__:
+            raise CheckpointError(f"{folder}: checkpoint written by tiltdem {meta['version']}, this is {__version__}: "
+                                  "an exact restart needs the same version; start the run again")
+        stored = RunConfig(**meta["config"])
+        if stored.config_hash() != meta["config_hash"]:
+            raise CheckpointError(f"{folder}: checkpoint's config does not match its hash (damaged)")
+        if config is not None and config.config_hash() != meta["config_hash"]:
+            changed = [k for k, v in config.model_dump().items() if stored.model_dump().get(k) != v]
+            raise CheckpointError(f"{folder}: checkpoint is from another config (differs in: {', '.join(changed)}); "
+                                  "resume without changing parameters, or start a new run")
+        exp = cls(stored)
+        exp.scene.load_state(scene_state)
+        exp.rng.bit_generator.state = meta["rng"]
+        exp.rows = list(meta["rows"])
+        exp.z_settle = meta["z_settle"]
+        exp.n_out_settle = meta["n_out_settle"]
+        exp._recent.extend(recent)
+        for group in frames:
+            exp._frames.append(group)
+        exp._frames_n = meta["frames_n"]
+        exp._wall_before = float(meta["wall_time"])
+        exp.resumes = int(meta.get("resumes", 0)) + 1
+        exp._resume = meta
+        return exp
 
     def _finish(self, status: str, error: str | None) -> dict[str, Any]:
         summary = self._summary(status, error)
@@ -263,11 +379,12 @@ class Experiment:
             "r_m": out.r_m if out else None, "regime": out.regime if out else None,
             "n_extractions": rows[-1]["n"] if rows else 0,
             "steps": self.scene.step, "sim_time": round(self.scene.time, 9),
-            "wall_time": wallclock.perf_counter() - self._t_wall0, "version": __version__,
+            "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0, "version": __version__,
             "n_s": out.n_s if out else None, "z_settle": self.z_settle,
             "N_out0": rows[0]["N_out"] if rows else None,
             "status": status, "error": error, "config_hash": cfg.config_hash(),
             "neighbour_rebuilds": int(self.scene.counters[L.C_NREBUILDS]),
+            "protocol": "adaptive" if cfg.adaptive_interval else "fixed", "resumes": self.resumes,
             "config": cfg.model_dump(mode="json"),
         }
         return summary

@@ -92,6 +92,57 @@ class RunWriter:
         self.h5.create_group("frames")
         self.h5.flush()
 
+    @classmethod
+    def reopen(cls, folder: str | Path, n_rows: int, t: float, fallback: dict[str, Any] | None = None) -> "RunWriter":
+        """Continue writing an interrupted run folder from a checkpoint: keep the first ``n_rows``
+        table rows, the snapshots of those extractions and the trace up to time ``t`` [s]; drop what
+        was written after the checkpoint (it will be computed again, identically). If run.h5 cannot
+        be opened, ``fallback`` = {"header": (config_json, config_hash, version), "rows": [...]} makes a
+        new one."""
+        self = cls.__new__(cls)
+        self.folder = Path(folder)
+        check_writable(self.folder)
+        (self.folder / "summary.json").unlink(missing_ok=True)
+        try:
+            self.h5 = h5py.File(self.folder / "run.h5", "a")
+            g = self.h5["extractions"]
+            for name in ("snapshots", "frames", "trace"):
+                self.h5[name]
+        except (OSError, KeyError) as exc:
+            if fallback is None:
+                raise
+            # killed in the middle of an HDF5 write: keep the damaged file aside, start a new one
+            # with the checkpoint's rows (the snapshots before the checkpoint are lost)
+            if (self.folder / "run.h5").exists():
+                os.replace(self.folder / "run.h5", self.folder / "run.h5.damaged")
+            fresh = cls(self.folder, *fallback["header"])
+            for row in fallback["rows"]:
+                fresh.add_row(row)
+            fresh.h5.attrs["damaged_before_resume"] = f"{type(exc).__name__}: {exc}"
+            return fresh
+        g = self.h5["extractions"]
+        for c in COLUMNS:
+            g[c].resize((min(n_rows, g[c].shape[0]),))
+        rows = [{c: g[c][k] for c in COLUMNS} for k in range(g["n"].shape[0])]
+        last_n = int(rows[-1]["n"]) if rows else -1
+        for name in list(self.h5["snapshots"]):
+            if int(self.h5["snapshots"][name].attrs["n"]) > last_n:
+                del self.h5["snapshots"][name]
+        for name in list(self.h5["frames"]):
+            del self.h5["frames"][name]
+        tr = self.h5["trace"]
+        keep = int(np.searchsorted(tr["t"][()], t + 1e-9, side="right"))
+        for c in tr:
+            tr[c].resize((min(keep, tr[c].shape[0]),))
+        self.h5.flush()
+        self._csv_file = open(self.folder / "extractions.csv", "w", newline="")
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(COLUMNS)
+        for row in rows:
+            self._csv.writerow([_fmt(row[c].item() if hasattr(row[c], "item") else row[c]) for c in COLUMNS])
+        self._csv_file.flush()
+        return self
+
     def add_row(self, row: dict[str, Any]) -> None:
         self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
         self._csv_file.flush()

@@ -1,0 +1,90 @@
+"""Checkpoints for exact restarts: ``RUN/checkpoint.npz``, written atomically between extractions.
+
+A checkpoint holds every array of the scene (positions, velocities, spins, the tangential springs of
+every sphere-sphere, floor and fence contact, the neighbour lists and their reference positions,
+counters: step and time), the extraction RNG's state, the table rows so far, the snapshots and
+collapse frames still held in memory, and the config hash and tiltdem version. It is a NumPy ``.npz``
+(no pickle): arrays by name, plus one JSON string ``meta``. Written to ``checkpoint.npz.tmp`` and
+renamed, so a kill at any moment leaves either the old or the new checkpoint, never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = 1
+NAME = "checkpoint.npz"
+STATE_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside")
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be used: missing, damaged, or from another config or version."""
+
+
+def _pack_states(prefix: str, states: list[dict[str, Any]], arrays: dict[str, np.ndarray]) -> list[dict]:
+    meta = []
+    for k, st in enumerate(states):
+        scalars = {}
+        for key, value in st.items():
+            if isinstance(value, np.ndarray):
+                arrays[f"{prefix}{k}__{key}"] = value
+            else:
+                scalars[key] = value
+        meta.append(scalars)
+    return meta
+
+
+def _unpack_states(prefix: str, meta: list[dict], data) -> list[dict[str, Any]]:
+    out = []
+    for k, scalars in enumerate(meta):
+        st = dict(scalars)
+        head = f"{prefix}{k}__"
+        for name in data.files:
+            if name.startswith(head):
+                st[name[len(head):]] = data[name]
+        out.append(st)
+    return out
+
+
+def write_checkpoint(folder: Path, scene_state: dict[str, np.ndarray], meta: dict[str, Any],
+                     recent: list[dict[str, Any]], frames: list[list[dict[str, Any]]]) -> Path:
+    """Write ``folder/checkpoint.npz`` atomically."""
+    arrays: dict[str, np.ndarray] = {f"scene__{k}": v for k, v in scene_state.items()}
+    meta = dict(meta)
+    meta["format"] = FORMAT
+    meta["recent"] = _pack_states("recent", recent, arrays)
+    meta["frames"] = [_pack_states(f"frames{g}_", group, arrays) for g, group in enumerate(frames)]
+    arrays["meta"] = np.array(json.dumps(meta))
+    path = Path(folder) / NAME
+    tmp = path.with_name(NAME + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(folder: Path) -> tuple[dict[str, np.ndarray], dict[str, Any], list, list]:
+    """(scene state, meta, recent snapshots, frame groups) from ``folder/checkpoint.npz``."""
+    path = Path(folder) / NAME
+    if not path.exists():
+        raise CheckpointError(f"{path}: no checkpoint (the run was stopped before its first one, or has "
+                              "checkpoint_every = 0): start it again")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            if meta.get("format") != FORMAT:
+                raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads {FORMAT}")
+            scene = {k[len("scene__"):]: data[k] for k in data.files if k.startswith("scene__")}
+            recent = _unpack_states("recent", meta.pop("recent"), data)
+            frames = [_unpack_states(f"frames{g}_", group, data) for g, group in enumerate(meta.pop("frames"))]
+    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError) as exc:
+        raise CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc})") from None
+    return scene, meta, recent, frames

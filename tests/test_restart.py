@@ -1,0 +1,176 @@
+"""Exact restarts from checkpoints, and the adaptive interval."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from tiltdem.cli import main
+from tiltdem.config import RunConfig
+from tiltdem.errors import ConfigError
+from tiltdem.protocol.experiment import Experiment, run_experiment
+from tiltdem.storage.checkpoint import CheckpointError, read_checkpoint
+
+# 90 spheres at 26 deg, 1 s intervals: avalanche at n_c = 6 after ~10 s simulated
+FAST = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, seed=1,
+            max_extractions=30, checkpoint_every=1)
+
+
+class Stop(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    result = run_experiment(RunConfig.build(**FAST), out)
+    return out, result
+
+
+def _same_run(a, b) -> None:
+    """Two run folders hold the same results, bit for bit (wall time and resume count aside)."""
+    sa, sb = (json.loads((f / "summary.json").read_text()) for f in (a, b))
+    for key in sa:
+        if key not in ("wall_time", "resumes"):
+            assert sa[key] == sb[key], key
+    assert (a / "extractions.csv").read_text() == (b / "extractions.csv").read_text()
+    with h5py.File(a / "run.h5") as ha, h5py.File(b / "run.h5") as hb:
+        assert sorted(ha["snapshots"]) == sorted(hb["snapshots"])
+        for name in ha["snapshots"]:
+            for key in ("id", "position", "velocity", "spin", "z", "E"):
+                np.testing.assert_array_equal(ha["snapshots"][name][key][()], hb["snapshots"][name][key][()])
+        assert sorted(ha["frames"]) == sorted(hb["frames"])
+        for name in ha["frames"]:
+            np.testing.assert_array_equal(ha["frames"][name]["position"][()], hb["frames"][name]["position"][()])
+        for key in ("t", "E_kinetic", "N_active"):
+            np.testing.assert_array_equal(ha["trace"][key][()], hb["trace"][key][()])
+
+
+def test_resume_after_a_crash_mid_interval_is_bit_identical(reference, tmp_path):
+    ref_folder, ref = reference
+    assert ref.summary["regime"] == "triggered" and ref.summary["n_c"] >= 4
+    assert not (ref_folder / "checkpoint.npz").exists()  # a finished run keeps no checkpoint
+    out = tmp_path / "cut"
+
+    def crash(info):
+        if info["n"] == 3 and info["stage"] == "extract" and info["t"] > 3.9:
+            raise Stop()
+
+    with pytest.raises(Stop):
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash)
+    assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+    _, meta, _, _ = read_checkpoint(out)
+    assert meta["n"] == 2
+    resumed = Experiment.resume(out)
+    resumed.run(out)
+    _same_run(ref_folder, out)
+    assert json.loads((out / "summary.json").read_text())["resumes"] == 1
+
+
+def test_resume_after_sigkill_through_the_cli(reference, tmp_path):
+    ref_folder, _ = reference
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text("\n".join(f"{k} = {json.dumps(v)}" for k, v in FAST.items()) + "\n")
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltdem", "run", str(cfg), "--out", str(out), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 180
+    while time.time() < deadline:  # kill it once a checkpoint past extraction 2 exists
+        try:
+            if (out / "checkpoint.npz").exists() and read_checkpoint(out)[1]["n"] >= 2:
+                break
+        except CheckpointError:
+            pass
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / "summary.json").exists()
+    assert main(["run", "--resume", str(out), "--quiet"]) == 0
+    _same_run(ref_folder, out)
+
+
+def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
+    ref_folder, _ = reference
+    assert main(["run", "--resume", str(ref_folder)]) == 2
+    assert "completed run" in capsys.readouterr().err
+    out = tmp_path / "cut"
+
+    def crash(info):
+        if info["n"] == 2 and info["t"] > 3.0:
+            raise Stop()
+
+    with pytest.raises(Stop):
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash)
+    assert main(["run", "--resume", str(out), "--theta", "25", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "another config" in err and "theta" in err
+    import tiltdem.protocol.experiment as E
+
+    monkeypatch.setattr(E, "__version__", "9.9.9")
+    with pytest.raises(CheckpointError, match="tiltdem 0"):
+        Experiment.resume(out)
+    monkeypatch.undo()
+    (out / "checkpoint.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(CheckpointError, match="damaged"):
+        Experiment.resume(out)
+    assert main(["run", "--resume", str(tmp_path / "none")]) == 2
+
+
+def test_resume_survives_a_damaged_run_file(reference, tmp_path):
+    ref_folder, _ = reference
+    out = tmp_path / "cut"
+
+    def crash(info):
+        if info["n"] == 3 and info["t"] > 3.9:
+            raise Stop()
+
+    with pytest.raises(Stop):
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash)
+    (out / "run.h5").write_bytes(b"half an HDF5 file")
+    Experiment.resume(out).run(out)
+    assert (out / "run.h5.damaged").exists()
+    assert (out / "extractions.csv").read_text() == (ref_folder / "extractions.csv").read_text()
+
+
+def test_adaptive_interval(tmp_path):
+    cfg = RunConfig.build(**{**FAST, "interval": 3.0, "checkpoint_every": 0}, adaptive_interval=True)
+    exp = Experiment(cfg)
+    result = exp.run(tmp_path / "a")
+    t = np.array([r["t"] for r in result.rows])
+    gaps = np.diff(t)
+    # every interval lies between the minimum and the cap; on a pile at rest it ends at once after
+    # rest_min_time (the criteria held over the window before that)
+    assert np.all(gaps >= cfg.rest_min_time - 1e-9) and np.all(gaps <= cfg.interval + 1e-9)
+    assert np.sum(np.isclose(gaps, cfg.rest_min_time)) >= len(gaps) // 2
+    assert result.summary["protocol"] == "adaptive" and result.summary["regime"] == "triggered"
+    fixed = run_experiment(RunConfig.build(**{**FAST, "interval": 3.0, "checkpoint_every": 0}))
+    assert fixed.summary["protocol"] == "fixed"
+    assert result.summary["sim_time"] < 0.5 * fixed.summary["sim_time"]
+    # the pile before the first extraction is the same in both protocols
+    assert result.summary["z0"] == fixed.summary["z0"]
+
+
+def test_adaptive_needs_room_under_its_cap():
+    with pytest.raises(ConfigError, match="rest_min_time"):
+        RunConfig.build(adaptive_interval=True, interval=0.6, rest_min_time=0.5, rest_window=0.3)
+    RunConfig.build(adaptive_interval=False, interval=0.6, rest_min_time=0.5, rest_window=0.3)
+
+
+def test_cli_interval_adaptive(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "--interval", "adaptive", "--max-extractions", "2", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["protocol"] == "adaptive" and summary["config"]["adaptive_interval"] is True
+    with pytest.raises(SystemExit) as stop:
+        main(["run", "--interval", "soon", "--quiet"])
+    assert stop.value.code == 2
+    assert "interval must be a number or 'adaptive'" in capsys.readouterr().err
