@@ -83,7 +83,8 @@ def summarise(rows: list[dict]) -> str:
         reg_a = [ad[s]["regime"] for s in seeds]
         lines.append(f"regimes: fixed {dict((k, reg_f.count(k)) for k in sorted(set(reg_f)))}, "
                      f"adaptive {dict((k, reg_a.count(k)) for k in sorted(set(reg_a)))}")
-        lines.append("| quantity | fixed mean ± s.e. | adaptive mean ± s.e. | p (means) | KS | p (KS) | paired diff ± s.e. | same value |")
+        lines.append("| quantity | fixed mean ± s.e. | adaptive mean ± s.e. | p (means) | KS | p (KS) "
+                     "| paired diff ± s.e. | same value |")
         lines.append("|---|---|---|---|---|---|---|---|")
         for key in ("n_c", "z_c", "z0"):
             both = [s for s in seeds if fx[s][key] is not None and ad[s][key] is not None]
