@@ -7,7 +7,8 @@
 Every function takes a catalog frame (``Catalog(...).frame()`` or ``open_frames([...])``) of done runs
 and writes a PNG (and a PDF if asked) with ``tiltdem.figures.style``. Means and standard deviations
 are over the seeds of each point; runs without an avalanche (n_c -> N0, z_c undefined) are left out
-of the z_c and n_c panels and counted in the panel's note.
+of the z_c and n_c panels and counted in the panel's note; Figure 6 shows only the avalanches
+triggered by extraction (the model's regime), Figures 7-9 the instant ones too (n_c = 0).
 """
 
 from __future__ import annotations
@@ -99,11 +100,13 @@ def _regime_plane(ax, table, x: str, y: str) -> None:
         if sel.any():
             ax.scatter(table.loc[sel, x], table.loc[sel, y], s=10 + 50 * frac[sel], marker=marker, color=color,
                        label=label, linewidths=1.2, facecolors=color if marker != "o" else "none")
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=3, fontsize=8, handletextpad=0.2,
+              columnspacing=0.8)
     xs = np.sort(table[x].unique())
-    if len(xs) > 1:
-        pad = 0.08 * (xs[-1] - xs[0])
-        ax.set_xlim(xs[0] - pad, xs[-1] + pad)
+    span = xs[-1] - xs[0] if len(xs) > 1 else max(abs(xs[0]), 1.0)
+    ax.set_xlim(xs[0] - 0.15 * span, xs[-1] + 0.15 * span)
+    if x == "W_d":
+        ax.set_xticks(xs)
 
 
 # ---------------------------------------------------------------------- Figure 6
@@ -112,7 +115,7 @@ def figure6(df, out: str | Path, pdf: bool = False, z0: float = Z0_PAPER) -> lis
     (z_c = 4.27) and band (3.98-4.51)."""
     df = _done(df)
     fig, (ax_z, ax_n) = figure(1, 2, figsize=(8.6, 3.6))
-    have = df[df["n_c"].notna()] if not df.empty else df
+    have = df[df["regime"] == "triggered"] if not df.empty else df  # the avalanches the model describes
     if have.empty:
         _no_data(ax_z)
         _no_data(ax_n)
@@ -130,19 +133,21 @@ def figure6(df, out: str | Path, pdf: bool = False, z0: float = Z0_PAPER) -> lis
     ax_z.set(xlabel=r"$N_0$", ylabel=r"$\bar z_c$", title=r"(a) critical coordination")
     ax_n.set(xlabel=r"$N_0$", ylabel=r"$n_c$", title=r"(b) critical extractions")
     for ax in (ax_z, ax_n):
+        ax.set_xlim(0, 1.04 * n0_max)
         ax.legend(loc="best", fontsize=8)
-    _note_none(ax_n, df)
+    _note_none(ax_n, df, regimes=("none", "instant"))
     fig.tight_layout()
     return save(fig, out, pdf=pdf)
 
 
-def _note_none(ax, df) -> None:
+def _note_none(ax, df, regimes=("none",)) -> None:
     if df.empty:
         return
-    k = int((df["regime"] == "none").sum())
-    if k:
-        ax.text(0.02, 0.98, f"{k} run(s) without avalanche left out", transform=ax.transAxes, va="top",
-                fontsize=8, color="0.4")
+    names = {"none": "without avalanche", "instant": "with instant avalanche"}
+    parts = [f"{int((df['regime'] == r).sum())} {names[r]}" for r in regimes if (df["regime"] == r).any()]
+    if parts:
+        ax.text(0.02, 0.98, "left out: " + ", ".join(parts), transform=ax.transAxes, va="top", fontsize=8,
+                color="0.4")
 
 
 # ---------------------------------------------------------------------- Figures 7-9
