@@ -89,6 +89,8 @@ class Experiment:
         self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
         self._resume: dict[str, Any] | None = None  # set by ``Experiment.resume``
         self._wall_before = 0.0  # wall time spent before a resume [s]
+        self.checkpoint_time = 0.0  # wall time spent writing checkpoints [s]
+        self.checkpoints = 0
         self.resumes = 0
         self.progress: Callable[[dict[str, Any]], None] | None = None
         self._t_wall0 = 0.0
@@ -291,8 +293,12 @@ class Experiment:
                 "n": n, "step": self.scene.step, "rng": self.rng.bit_generator.state, "rows": self.rows,
                 "z_settle": self.z_settle, "n_out_settle": self.n_out_settle, "frames_n": self._frames_n,
                 "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0, "resumes": self.resumes}
-        return write_checkpoint(self.writer.folder, self.scene.state(), meta, list(self._recent),
+        t0 = wallclock.perf_counter()
+        path = write_checkpoint(self.writer.folder, self.scene.state(), meta, list(self._recent),
                                 [list(group) for group in self._frames])
+        self.checkpoint_time += wallclock.perf_counter() - t0
+        self.checkpoints += 1
+        return path
 
     @classmethod
     def resume(cls, folder: str | Path, config: RunConfig | None = None) -> "Experiment":
@@ -385,6 +391,7 @@ class Experiment:
             "status": status, "error": error, "config_hash": cfg.config_hash(),
             "neighbour_rebuilds": int(self.scene.counters[L.C_NREBUILDS]),
             "protocol": "adaptive" if cfg.adaptive_interval else "fixed", "resumes": self.resumes,
+            "checkpoints": self.checkpoints, "checkpoint_time": self.checkpoint_time,
             "config": cfg.model_dump(mode="json"),
         }
         return summary

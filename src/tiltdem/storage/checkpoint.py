@@ -6,6 +6,8 @@ counters: step and time), the extraction RNG's state, the table rows so far, the
 collapse frames still held in memory, and the config hash and tiltdem version. It is a NumPy ``.npz``
 (no pickle): arrays by name, plus one JSON string ``meta``. Written to ``checkpoint.npz.tmp`` and
 renamed, so a kill at any moment leaves either the old or the new checkpoint, never half of one.
+Checkpoints are taken at the end of an extraction's interval; a run killed mid-interval repeats
+at most ``checkpoint_every`` intervals, and computes them again identically.
 """
 
 from __future__ import annotations
@@ -65,9 +67,7 @@ def write_checkpoint(folder: Path, scene_state: dict[str, np.ndarray], meta: dic
     tmp = path.with_name(NAME + ".tmp")
     with open(tmp, "wb") as f:
         np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    os.replace(tmp, path)  # atomic against a killed process (no fsync: power loss is not guarded)
     return path
 
 
