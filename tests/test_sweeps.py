@@ -162,6 +162,43 @@ def client(reference):
     cluster.close()
 
 
+def _worker_threads():
+    import numba
+
+    from tiltdem.sweeps.runner import _one_thread
+
+    _one_thread()
+    return numba.config.NUMBA_NUM_THREADS, numba.get_num_threads(), os.environ.get("NUMBA_NUM_THREADS")
+
+
+def test_workers_run_one_numba_thread(client):
+    """Numba's config agrees with the worker's environment (a worker that compiles must not fail)."""
+    assert set(client.run(_worker_threads).values()) == {(1, 1, "1")}
+
+
+def test_a_worker_that_imported_numba_before_its_environment_can_compile():
+    """What a spawned worker goes through: Numba imported (by the client's __main__) before the nanny
+    sets NUMBA_NUM_THREADS=1; then a run that has to compile a kernel (an empty cache)."""
+    code = """
+import os
+os.environ.pop("NUMBA_NUM_THREADS", None)
+import numba
+os.environ["NUMBA_NUM_THREADS"] = "1"
+from tiltdem.sweeps.runner import _one_thread
+_one_thread()
+
+@numba.njit
+def f(x):
+    return x + 1
+
+assert f(1) == 2 and numba.get_num_threads() == 1
+print("ok")
+"""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+
+
 def test_killed_sweep_restarts_to_the_same_catalog(reference, client, tmp_path):
     folder = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tiltdem", "sweep", str(reference["toml"]), "--out", str(folder), "--quiet",

@@ -22,13 +22,20 @@ PARTIAL = ".partial-"
 
 
 def _one_thread() -> None:
-    """One Numba thread per worker process (the cluster runs one process per core)."""
-    try:
-        import numba
+    """One Numba thread per worker process (the cluster runs one process per core).
 
-        numba.set_num_threads(1)
-    except Exception:  # pragma: no cover - numba built without threading layer
-        pass
+    A spawned worker re-imports the client's ``__main__`` (and with it tiltdem and Numba) before the
+    nanny applies the worker's environment, so Numba first read NUMBA_NUM_THREADS without it. Reload
+    Numba's config before its thread pool starts, or the first compilation in this process would
+    fail with "Cannot set NUMBA_NUM_THREADS to a different value once the threads have been
+    launched"."""
+    import numba
+    from numba.core import config
+    from numba.np.ufunc import parallel
+
+    if not parallel._is_initialized:
+        config.reload_config()
+    numba.set_num_threads(1)
 
 
 def read_completed(folder: Path, config_hash: str | None = None) -> dict[str, Any] | None:
