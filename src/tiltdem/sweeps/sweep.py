@@ -161,6 +161,33 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         lock.release()
 
 
+class _Eta:
+    """Time left, from each run's estimated cost (tiltdem.sweeps.estimate) scaled by how long the
+    finished runs really took: runs of one sweep differ by orders of magnitude (an instant avalanche
+    against a run that extracts every sphere), so counting runs alone would mislead."""
+
+    def __init__(self, sweep, todo, n_workers: int):
+        from .estimate import run_seconds
+
+        cfgs = {c.config_hash(): c for c in sweep.runs}
+        self.est = {h: run_seconds(cfgs[h]) for h in todo}
+        self.done_est = 0.0
+        self.done_wall = 0.0
+        self.workers = max(1, n_workers)
+
+    def finished(self, h: str, wall: float | None) -> None:
+        if wall:
+            self.done_est += self.est.get(h, 0.0)
+            self.done_wall += wall
+
+    def text(self, report, remaining) -> str:
+        from .estimate import human
+
+        factor = self.done_wall / self.done_est if self.done_est > 0 else 1.0
+        left = sum(self.est.get(h, 0.0) for h in set(remaining)) * factor / self.workers
+        return f"{report.done} done, {report.failed} failed, ETA ~{human(left)}"
+
+
 def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, scheduler, client, progress, log, task):
     from distributed import Client, wait
 
@@ -184,7 +211,10 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), unit="run", dynamic_ncols=True, desc=sweep.name,
-                   bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}<{remaining}, {rate_fmt}{postfix}]")
+                   bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}{postfix}]")
+    eta = _Eta(sweep, todo, n_workers)
+    if bar:
+        bar.set_postfix_str(eta.text(report, todo) + " (estimated)")
     futures: dict[Any, str] = {}
     max_attempts = 1 + sweep.retries
 
@@ -220,8 +250,9 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
                     catalog.mark_done(h, res["summary"], res["folder"], res.get("worker"), res.get("started"),
                                       res.get("finished"), attempts=attempts[h])
                     report.done += 1
+                    eta.finished(h, res["summary"].get("wall_time"))
                     if bar:
-                        bar.set_postfix_str(f"{report.done} done, {report.failed} failed", refresh=False)
+                        bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
                         bar.update(1)
                 else:
                     try:
@@ -233,8 +264,9 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
                     if final:
                         report.failed += 1
                         log(f"run {h} failed ({attempts[h]} attempts): {type(exc).__name__}: {exc}")
+                        eta.finished(h, None)
                         if bar:
-                            bar.set_postfix_str(f"{report.done} done, {report.failed} failed", refresh=False)
+                            bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
                             bar.update(1)
                     else:
                         report.retried += 1
