@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="local worker processes (default: one per core)")
     s.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     s.add_argument("--retry-failed", action="store_true", help="run the runs recorded as failed again")
+    s.add_argument("--order", choices=("cheap", "long", "file"), default="cheap",
+                   help="cheap: smallest estimated cost first (default; most results soonest), "
+                        "long: largest first (shortest total on many workers), file: the file's order")
     s.add_argument("--dry-run", action="store_true", help="validate and list the runs; run nothing")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(handler=cmd_sweep)
@@ -109,7 +112,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
-                           progress=not args.quiet)
+                           progress=not args.quiet, order=args.order)
     except ConfigError as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:

@@ -92,6 +92,18 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     return catalog, runs_dir, fixed
 
 
+ORDERS = ("cheap", "long", "file")
+
+
+def _ordered(todo: list[str], configs: dict, order: str) -> list[str]:
+    from .estimate import run_seconds
+
+    if order == "file":
+        return todo
+    cost = {h: run_seconds(configs[h]) for h in todo}
+    return sorted(todo, key=lambda h: cost[h], reverse=(order == "long"))  # stable: file order among equals
+
+
 def _local_cluster(workers: int | None):
     from distributed import LocalCluster
 
@@ -112,10 +124,14 @@ def _error_text(exc: BaseException) -> str:
 
 def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers: int | None = None,
               scheduler: str | None = None, client=None, retry_failed: bool = False, progress: bool = True,
-              log: Callable[[str], None] | None = None, task: Callable[..., dict[str, Any]] | None = None) -> SweepReport:
+              log: Callable[[str], None] | None = None, task: Callable[..., dict[str, Any]] | None = None,
+              order: str = "cheap") -> SweepReport:
     """Run (or resume) a sweep; return a SweepReport. See the module docstring.
 
-    ``task`` replaces the worker function (``execute_run``), e.g. for tests and benchmarks."""
+    ``order``: ``cheap`` runs the runs of smallest estimated cost first (the most results soonest,
+    and the most to show if the sweep is stopped), ``long`` the largest first (the shortest total
+    on many workers), ``file`` in the sweep file's order. ``task`` replaces the worker function
+    (``execute_run``), e.g. for tests and benchmarks."""
     t0 = time.perf_counter()
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep, out=out)
@@ -123,6 +139,8 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         sweep.out = Path(out)
     if workers is not None and workers < 1:
         raise ConfigError("workers", f"must be >= 1, got {workers}")
+    if order not in ORDERS:
+        raise ConfigError("order", f"must be one of {', '.join(ORDERS)}, got {order!r}")
     log = log or (lambda msg: print(msg, file=sys.stderr))
     folder = Path(sweep.out)
     try:
@@ -140,7 +158,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
                 f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo")
         wanted = {c.config_hash(): c for c in sweep.runs}
         status = {h: catalog.row(h) for h in wanted}
-        todo = [h for h in wanted if status[h]["status"] == "pending"]
+        todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order)
         report = SweepReport(folder=folder, total=len(wanted))
         report.skipped = sum(1 for h in wanted if status[h]["status"] == "done")
         n_failed_before = sum(1 for h in wanted if status[h]["status"] == "failed")
@@ -218,9 +236,11 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
     futures: dict[Any, str] = {}
     max_attempts = 1 + sweep.retries
 
+    rank = {h: len(todo) - i for i, h in enumerate(todo)}  # Dask runs higher priorities first
+
     def submit(h: str) -> None:
         cfg = catalog_cfg[h]
-        fut = client.submit(task, cfg.model_dump_json(), str(runs_dir.resolve()), h,
+        fut = client.submit(task, cfg.model_dump_json(), str(runs_dir.resolve()), h, priority=rank[h],
                             key=f"tiltdem-run-{h}-{uuid.uuid4().hex[:8]}", pure=False)
         futures[fut] = h
         catalog.mark_submitted(h)
