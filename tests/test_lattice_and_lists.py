@@ -127,3 +127,24 @@ def test_deep_penetration_pushes_out_through_the_nearest_face(law):
     assert sc.vel[0, 2] > 0 and abs(sc.vel[0, 0]) < 1e-12 and abs(sc.vel[0, 1]) < 1e-12
     assert len(c) == 1 and c.overlap[0] == pytest.approx(RADIUS + 0.0005, abs=1e-6)
     np.testing.assert_array_equal(c.normal[0], [0.0, 0.0, 1.0])
+
+
+def test_threaded_kernels_give_the_same_bits_for_any_thread_count():
+    """The two-pass kernels (engine.parallel) sum every sphere's forces in one fixed order: 1 and 2
+    threads must agree bit for bit, through rebuilds and a removal. Against the serial kernel the
+    difference is round-off only (1e-9 d after 1500 steps of a settling pile)."""
+    from tiltdem.protocol.experiment import build_scene
+
+    cfg = RunConfig.build(scale=1, theta=30.0)
+    runs = {}
+    for name, threads, split in (("serial", 1, False), ("split1", 1, True), ("split2", 2, True)):
+        scene, _ = build_scene(cfg)
+        scene.threads = threads
+        scene.counters[L.C_SPLIT] = int(split)
+        scene.run(steps=1000)
+        scene.remove([5])
+        scene.run(steps=500)
+        runs[name] = (scene.pos.copy(), scene.vel.copy(), scene.pair_shear[: scene.counters[L.C_NPAIRS]].copy())
+    for a, b in zip(runs["split1"], runs["split2"]):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(runs["serial"][0], runs["split1"][0], rtol=0, atol=1e-9 * cfg.diameter)

@@ -33,8 +33,23 @@ def random_config(rng, n=7):
     return pos, vel, omega, radius
 
 
+def threaded_pair_forces(pos, vel, omega, radius, force, torque, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft,
+                         coef, dt):
+    """The two-pass threaded kernels of engine.parallel, called as forces.pair_forces is."""
+    from tiltdem.engine.parallel import build_adjacency, gather_pair_forces, pair_forces_split
+
+    n = pos.shape[0]
+    adj_start = np.zeros(n + 1, dtype=np.int64)
+    adj_k = np.zeros(2 * n_pairs, dtype=np.int64)
+    pf, pti, ptj = (np.zeros((n_pairs, 3)) for _ in range(3))
+    build_adjacency(n, pi, pj, n_pairs, adj_start, adj_k)
+    pair_forces_split(pos, vel, omega, radius, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft, coef, dt, pf, pti, ptj)
+    gather_pair_forces(n, pi, adj_start, adj_k, pf, pti, ptj, force, torque)
+
+
+@pytest.mark.parametrize("kernel", ["serial", "threaded"])
 @pytest.mark.parametrize("seed", range(6))
-def test_forces_match_reference(law, seed):
+def test_forces_match_reference(law, seed, kernel):
     rng = np.random.default_rng(seed)
     pos, vel, omega, radius = random_config(rng)
     n = pos.shape[0]
@@ -90,7 +105,8 @@ def test_forces_match_reference(law, seed):
     pj = np.array([p[1] for p in pairs], dtype=np.int64)
     pair_fn = np.zeros(len(pairs))
     pair_ft = np.zeros((len(pairs), 3))
-    pair_forces(pos, vel, omega, radius, force, torque, pi, pj, len(pairs), shear, normal, pair_fn, pair_ft, coef, dt)
+    pair_kernel = pair_forces if kernel == "serial" else threaded_pair_forces
+    pair_kernel(pos, vel, omega, radius, force, torque, pi, pj, len(pairs), shear, normal, pair_fn, pair_ft, coef, dt)
     active = np.ones(n, dtype=np.int8)
     floor_fn = np.zeros(n)
     floor_ft = np.zeros((n, 3))

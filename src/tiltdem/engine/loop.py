@@ -27,10 +27,11 @@ from ..numerics import KERNEL
 from .forces import floor_forces, pair_forces, plate_forces
 from .integrate import leapfrog
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
+from .parallel import build_adjacency, gather_pair_forces, pair_forces_split
 
 # counters
-C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR = range(10)
-N_COUNTERS = 10
+C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR, C_SPLIT = range(11)
+N_COUNTERS = 11
 # fparams
 F_DT, F_SKIN, F_CUNDALL, F_VMAX = range(4)
 N_FPARAMS = 4
@@ -124,8 +125,11 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
               tmp_i, tmp_j, tmp_shear, tmp_normal,
               floor_z, floor_shear, floor_fn, floor_ft,
               box_lo, box_hi, box_moves, box_disp, plate_shear, plate_normal, plate_fn, plate_ft,
-              cand_s, cand_p, trace):
-    """Advance the scene by ``n_steps`` steps. Returns the number of steps done."""
+              cand_s, cand_p, trace, adj_start, adj_k, pf, pti, ptj):
+    """Advance the scene by ``n_steps`` steps. Returns the number of steps done.
+
+    With ``counters[C_SPLIT]`` set, sphere-sphere forces use the threaded two-pass kernels of
+    ``engine.parallel`` (the same bits for any number of threads) instead of ``forces.pair_forces``."""
     dt = fparams[F_DT]
     skin = fparams[F_SKIN]
     cundall = fparams[F_CUNDALL]
@@ -137,6 +141,9 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
     box_vel = np.zeros((max(n_boxes, 1), 3))
     half_skin2 = (0.5 * skin) ** 2
     counters[C_STATUS] = OK
+    split = counters[C_SPLIT] != 0
+    if split:  # the lists may have been rebuilt outside the loop (Scene.refresh_neighbours)
+        build_adjacency(n, pair_i, pair_j, counters[C_NPAIRS], adj_start, adj_k)
     for s in range(n_steps):
         step = counters[C_STEP]
         t = step * dt
@@ -151,6 +158,8 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
             for p in range(n_boxes):
                 for q in range(3):
                     box_disp[p, q] = 0.0
+            if split:
+                build_adjacency(n, pair_i, pair_j, counters[C_NPAIRS], adj_start, adj_k)
         container_velocity(t, motion, vc)
         for q in range(3):
             floor_vel[q] = vc[q] if motion[6] != 0.0 else 0.0
@@ -161,8 +170,13 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
             for q in range(3):
                 force[i, q] = 0.0
                 torque[i, q] = 0.0
-        pair_forces(pos, vel, omega, radius, force, torque,
-                    pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
+        if split:
+            pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal,
+                              pair_fn, pair_ft, coef, dt, pf, pti, ptj)
+            gather_pair_forces(n, pair_i, adj_start, adj_k, pf, pti, ptj, force, torque)
+        else:
+            pair_forces(pos, vel, omega, radius, force, torque,
+                        pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
         if n_boxes > 0:
             plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel,
                          cand_s, cand_p, counters[C_NCAND], plate_shear, plate_normal, plate_fn, plate_ft, coef, dt)

@@ -48,7 +48,7 @@ def build_scene(cfg: RunConfig) -> tuple[Scene, Fence]:
     d = cfg.diameter
     lattice, fence = lattice_and_fence(cfg)
     scene = Scene(dt=cfg.dt, gravity=cfg.gravity_vector(), contact=cfg.contact_law(), skin=cfg.skin * d,
-                  cundall=cfg.cundall_damping, vmax=cfg.vmax)
+                  cundall=cfg.cundall_damping, vmax=cfg.vmax, threads=cfg.threads)
     scene.add_spheres(lattice, radius=cfg.radius, mass=cfg.mass)
     scene.add_floor(0.0, moves_with_container=True)
     for lo, hi in fence.plates():
