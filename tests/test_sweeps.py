@@ -20,8 +20,10 @@ from pathlib import Path
 import pytest
 
 from tiltdem.cli import main
+from tiltdem.config import RunConfig
 from tiltdem.errors import ConfigError
 from tiltdem.sweeps import Catalog, load_sweep, parse_sweep, phase_table, run_sweep
+from tiltdem.sweeps.keys import key_of_config, run_key
 from tiltdem.sweeps.sweep import WORKER_ENV
 
 TINY = {"scale": 1, "settle_time": 0.2, "shake_time": 0.2, "rest_time": 0.1, "interval": 0.3, "max_extractions": 5}
@@ -94,6 +96,16 @@ def test_cli_refuses_a_bad_sweep_before_any_work(tmp_path, capsys):
     assert "6 runs" in capsys.readouterr().out and not (tmp_path / "dry").exists()
 
 
+def test_run_keys_survive_new_parameters_but_not_changed_defaults():
+    cfg = RunConfig.build(theta=25.0, seed=3)
+    full = cfg.model_dump(mode="json")
+    older = {k: v for k, v in full.items() if k not in ("snapshot_every", "trace_interval")}  # an older tiltdem
+    assert key_of_config(older) == run_key(cfg) == key_of_config(json.dumps(full))
+    assert run_key(RunConfig.build(theta=25.0, seed=4)) != run_key(cfg)
+    assert key_of_config({**full, "dt": 3e-5}) != run_key(cfg)  # an old default that is not today's
+    assert key_of_config({**full, "gone": 1}) is None  # a parameter this tiltdem does not know
+
+
 # ---------------------------------------------------------------------- a sweep on its own local cluster
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
@@ -135,7 +147,8 @@ def test_catalog_says_what_the_run_folders_say(reference):
         run = folder / row["folder"]
         assert run.name == row["hash"]
         summary = json.loads((run / "summary.json").read_text())
-        assert summary["status"] == "completed" and summary["config_hash"] == row["hash"]
+        assert summary["status"] == "completed" and summary["config_hash"] == row["config_hash"]
+        assert run_key(RunConfig(**summary["config"])) == row["hash"]
         for key in ("theta", "seed", "N0", "regime", "n_extractions", "steps"):
             assert summary[key] == row[key], key
         for key in ("z0", "r_m", "z_c", "n_c", "n_s"):
@@ -306,6 +319,27 @@ def test_catalog_follows_lost_and_orphaned_folders(reference, client, tmp_path):
     assert (r.submitted, r.done, r.skipped) == (1, 1, 5)
     assert table(folder).equals(table(reference["folder"]))
     assert not list((folder / "runs").glob("*.partial-*"))
+
+
+def test_a_catalog_from_an_older_tiltdem_is_rekeyed_and_nothing_is_redone(reference, tmp_path):
+    """Rows keyed otherwise (an older tiltdem's key, a config without today's newer parameters) are
+    matched through their stored config; their run folders keep their names."""
+    import shutil
+
+    folder = tmp_path / "old"
+    shutil.copytree(reference["folder"], folder)
+    (folder / "catalog.lock").unlink()
+    with sqlite3.connect(folder / "catalog.sqlite") as con:
+        for i, (h, config) in enumerate(con.execute("SELECT hash, config FROM runs").fetchall()):
+            old = json.loads(config)
+            old.pop("snapshot_every")
+            old_key = f"{i:016x}"
+            (folder / "runs" / h).rename(folder / "runs" / old_key)
+            con.execute("UPDATE runs SET hash = ?, config = ?, folder = ? WHERE hash = ?",
+                        (old_key, json.dumps(old), f"runs/{old_key}", h))
+    r = run_sweep(reference["toml"], out=folder, workers=1, progress=False, log=lambda m: None)
+    assert (r.submitted, r.skipped) == (0, 6)
+    assert sorted(Catalog(folder).frame()["hash"]) == sorted(table(reference["folder"])["hash"])
 
 
 def test_phases_figures_and_catalog_commands(reference, tmp_path, capsys):

@@ -1,8 +1,10 @@
-"""The results catalog of a sweep: one SQLite table, one row per run, keyed by the config hash.
+"""The results catalog of a sweep: one SQLite table, one row per run, keyed by a hash of its config.
 
 ``<sweep folder>/catalog.sqlite``, table ``runs``:
 
-* ``hash`` (primary key: ``RunConfig.config_hash()``), ``status`` (``pending``, ``running``,
+* ``hash`` (primary key: ``tiltdem.sweeps.keys.run_key``, the hash of the config's non-default
+  fields, which names the full config and survives new tiltdem parameters), ``config_hash``
+  (``RunConfig.config_hash()`` of every field, as in summary.json), ``status`` (``pending``, ``running``,
   ``done``, ``failed``), ``attempts``, ``error`` (the last error, with its traceback's last line),
   ``folder`` (the run folder, relative to the sweep folder), ``worker``, ``submitted``, ``started``,
   ``finished`` (Unix times);
@@ -28,14 +30,15 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from ..config import RunConfig
+from .keys import key_of_config, run_key
 
 STATUSES = ("pending", "running", "done", "failed")
 RESULT_COLUMNS = {"N0": "INTEGER", "z0": "REAL", "z_settle": "REAL", "N_out0": "INTEGER", "n_c": "INTEGER",
                   "n_s": "INTEGER", "z_c": "REAL", "r_m": "REAL", "regime": "TEXT", "n_extractions": "INTEGER",
                   "steps": "INTEGER", "sim_time": "REAL", "wall_time": "REAL", "version": "TEXT"}
-BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "status": "TEXT NOT NULL", "attempts": "INTEGER NOT NULL DEFAULT 0",
-               "error": "TEXT", "folder": "TEXT", "worker": "TEXT", "submitted": "REAL", "started": "REAL",
-               "finished": "REAL"}
+BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "config_hash": "TEXT", "status": "TEXT NOT NULL",
+               "attempts": "INTEGER NOT NULL DEFAULT 0", "error": "TEXT", "folder": "TEXT", "worker": "TEXT",
+               "submitted": "REAL", "started": "REAL", "finished": "REAL"}
 
 
 def _sql_type(annotation: Any) -> str:
@@ -78,6 +81,7 @@ class Catalog:
         self.db = sqlite3.connect(self.path, timeout=30.0)
         self.db.row_factory = sqlite3.Row
         self._schema()
+        self._rekey()
 
     # ------------------------------------------------------------------ schema
     def _schema(self) -> None:
@@ -89,6 +93,28 @@ class Catalog:
                 if k not in have:
                     self.db.execute(f'ALTER TABLE runs ADD COLUMN "{k}" {v.replace(" PRIMARY KEY", "")}')
             self.db.execute("CREATE INDEX IF NOT EXISTS runs_status ON runs(status)")
+
+    def _rekey(self) -> None:
+        """Give every row the key of its stored config under this tiltdem (a catalog written by a
+        tiltdem with other keys or fewer parameters); where two rows now name the same run, keep the
+        one that is done."""
+        rows = self.db.execute("SELECT hash, status, config FROM runs").fetchall()
+        keys = {r["hash"] for r in rows}
+        with self.db:
+            for r in rows:
+                k = key_of_config(r["config"])
+                if k is None or k == r["hash"]:
+                    continue
+                if k in keys:
+                    (other,) = self.db.execute("SELECT status FROM runs WHERE hash = ?", (k,)).fetchone()
+                    if other == "done" or r["status"] != "done":
+                        self.db.execute("DELETE FROM runs WHERE hash = ?", (r["hash"],))
+                        keys.discard(r["hash"])
+                        continue
+                    self.db.execute("DELETE FROM runs WHERE hash = ?", (k,))
+                self.db.execute("UPDATE runs SET hash = ? WHERE hash = ?", (k, r["hash"]))
+                keys.discard(r["hash"])
+                keys.add(k)
 
     def close(self) -> None:
         self.db.close()
@@ -103,12 +129,14 @@ class Catalog:
     def add(self, configs: Iterable[RunConfig]) -> int:
         """Insert configs not yet in the catalog as pending; return how many were new."""
         names = list(CONFIG_COLUMNS)
-        sql = (f'INSERT OR IGNORE INTO runs (hash, status, attempts, {", ".join(chr(34) + n + chr(34) for n in names)}, '
-               f'config, N0) VALUES (?, ?, 0, {", ".join("?" for _ in names)}, ?, ?)')
+        sql = (f'INSERT OR IGNORE INTO runs (hash, config_hash, status, attempts, '
+               f'{", ".join(chr(34) + n + chr(34) for n in names)}, config, N0) '
+               f'VALUES (?, ?, ?, 0, {", ".join("?" for _ in names)}, ?, ?)')
         rows = []
         for cfg in configs:
             d = cfg.model_dump(mode="json")
-            rows.append((cfg.config_hash(), "pending", *[d[n] for n in names], cfg.model_dump_json(), cfg.n0))
+            rows.append((run_key(cfg), cfg.config_hash(), "pending", *[d[n] for n in names], cfg.model_dump_json(),
+                         cfg.n0))
         with self.db:
             before = self.db.total_changes
             self.db.executemany(sql, rows)
@@ -136,6 +164,7 @@ class Catalog:
         except ValueError:
             rel = str(folder)
         values = {k: summary.get(k) for k in RESULT_COLUMNS}
+        values["config_hash"] = summary.get("config_hash")
         values["N0"] = values["N0"] if values["N0"] is not None else summary.get("config", {}).get("N0")
         for k in ("z0", "z_settle", "z_c", "r_m", "sim_time", "wall_time"):
             v = values[k]
@@ -179,13 +208,12 @@ class Catalog:
         counts = {"reset": 0, "adopted": 0, "lost": 0}
         for row in self.db.execute("SELECT hash, status, folder FROM runs").fetchall():
             h, status = row["hash"], row["status"]
-            summary = read_completed(runs_dir / h, h)
             if status == "done":
                 folder = self.root / row["folder"] if row["folder"] else runs_dir / h
                 if read_completed(folder, h) is None:  # its product is gone: start its count afresh
                     self._update(h, status="pending", attempts=0)
                     counts["lost"] += 1
-            elif summary is not None:
+            elif (summary := read_completed(runs_dir / h, h)) is not None:
                 self.mark_done(h, summary, runs_dir / h)
                 counts["adopted"] += 1
             elif status == "running":

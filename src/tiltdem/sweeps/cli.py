@@ -102,12 +102,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return _fail(str(exc))
     if args.dry_run:
         from .estimate import human, run_seconds, sweep_seconds
+        from .keys import run_key
 
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
               f"estimated {human(sweep_seconds(sweep.runs))} on one core")
         for cfg in sweep.runs:
             d = cfg.model_dump()
-            print(f"  {cfg.config_hash()}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
+            print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
                   + f"  (N0 = {cfg.n0}, ~{human(run_seconds(cfg))})")
         return 0
     try:

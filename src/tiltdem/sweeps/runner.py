@@ -1,7 +1,8 @@
 """One run of a sweep, as a worker executes it: the ordinary single-run code, written atomically.
 
-The run writes into ``<runs>/<hash>.partial-<token>`` and, once it has completed, that folder is
-renamed to ``<runs>/<hash>``. A folder named by the bare hash is therefore always a finished run
+The run writes into ``<runs>/<key>.partial-<token>`` and, once it has completed, that folder is
+renamed to ``<runs>/<key>`` (``key``: ``tiltdem.sweeps.keys.run_key``). A folder named by the bare
+key is therefore always a finished run
 (``summary.json`` with ``status = "completed"``); a killed or failed attempt leaves only a
 ``.partial-*`` folder, which the next sweep clears. The token is fresh for every attempt, so a
 stray attempt (a worker still busy after its client was killed) never writes into another's folder.
@@ -17,6 +18,8 @@ import time
 import uuid
 from pathlib import Path
 from typing import Any
+
+from .keys import key_of_config, run_key
 
 PARTIAL = ".partial-"
 
@@ -38,21 +41,21 @@ def _one_thread() -> None:
     numba.set_num_threads(1)
 
 
-def read_completed(folder: Path, config_hash: str | None = None) -> dict[str, Any] | None:
-    """The summary of a finished run folder, or None if it is not one (or not of this config)."""
+def read_completed(folder: Path, key: str | None = None) -> dict[str, Any] | None:
+    """The summary of a finished run folder, or None if it is not one (or not of the run ``key``)."""
     try:
         summary = json.loads((folder / "summary.json").read_text())
     except (OSError, ValueError):
         return None
     if summary.get("status") != "completed":
         return None
-    if config_hash is not None and summary.get("config_hash") != config_hash:
+    if key is not None and key_of_config(summary.get("config")) != key:
         return None
     return summary
 
 
-def execute_run(config_json: str, runs_dir: str, config_hash: str) -> dict[str, Any]:
-    """Run one config into ``runs_dir/<hash>`` atomically; return its summary and where it ran.
+def execute_run(config_json: str, runs_dir: str, key: str) -> dict[str, Any]:
+    """Run one config into ``runs_dir/<key>`` atomically; return its summary and where it ran.
 
     Raises whatever the run raises (the client records it as a failure)."""
     from ..config import RunConfig
@@ -61,18 +64,18 @@ def execute_run(config_json: str, runs_dir: str, config_hash: str) -> dict[str, 
     _one_thread()
     started = time.time()
     cfg = RunConfig.model_validate_json(config_json)
-    if cfg.config_hash() != config_hash:
-        raise RuntimeError(f"config hash mismatch: {cfg.config_hash()} != {config_hash}")
+    if run_key(cfg) != key:
+        raise RuntimeError(f"run key mismatch: {run_key(cfg)} != {key}")
     runs = Path(runs_dir)
-    final = runs / config_hash
-    summary = read_completed(final, config_hash)
+    final = runs / key
+    summary = read_completed(final, key)
     if summary is None:
-        partial = runs / f"{config_hash}{PARTIAL}{uuid.uuid4().hex[:8]}"
+        partial = runs / f"{key}{PARTIAL}{uuid.uuid4().hex[:8]}"
         result = run_experiment(cfg, out=partial)
         summary = result.summary
         if summary.get("status") != "completed":  # pragma: no cover - run_experiment raises instead
             raise RuntimeError(f"run ended with status {summary.get('status')!r}")
-        if read_completed(final, config_hash) is not None:  # another attempt finished first: keep it
+        if read_completed(final, key) is not None:  # another attempt finished first: keep it
             shutil.rmtree(partial, ignore_errors=True)
         else:
             if final.exists():

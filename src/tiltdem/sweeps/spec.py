@@ -34,6 +34,7 @@ from typing import Any
 
 from ..config import RunConfig
 from ..errors import ConfigError
+from .keys import run_key
 
 SWEEP_KEYS = {"name", "seeds", "out", "description", "retries"}
 
@@ -130,7 +131,7 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
                     shown = ", ".join(f"{k}={v}" for k, v in {**point, **combo}.items())
                     raise ConfigError(exc.parameter, f"{str(exc).split(': ', 1)[1]} (in the run {shown or 'base'}, "
                                                      f"seed {seed})") from None
-                h = cfg.config_hash()
+                h = run_key(cfg)
                 if h not in seen:
                     seen.add(h)
                     runs.append(cfg)

@@ -26,6 +26,7 @@ from typing import Any, Callable
 
 from ..errors import ConfigError
 from .catalog import Catalog
+from .keys import run_key
 from .runner import PARTIAL, execute_run
 from .spec import Sweep, load_sweep
 
@@ -152,11 +153,11 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
     try:
         catalog, runs_dir, fixed = prepare(sweep, folder)
         if retry_failed:
-            catalog.reset_failed([c.config_hash() for c in sweep.runs])
+            catalog.reset_failed([run_key(c) for c in sweep.runs])
         if any(fixed.values()):
             log(f"catalog: {fixed['reset']} interrupted run(s) back to pending, {fixed['adopted']} finished run(s) "
                 f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo")
-        wanted = {c.config_hash(): c for c in sweep.runs}
+        wanted = {run_key(c): c for c in sweep.runs}
         status = {h: catalog.row(h) for h in wanted}
         todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order)
         report = SweepReport(folder=folder, total=len(wanted))
@@ -187,7 +188,7 @@ class _Eta:
     def __init__(self, sweep, todo, n_workers: int):
         from .estimate import run_seconds
 
-        cfgs = {c.config_hash(): c for c in sweep.runs}
+        cfgs = {run_key(c): c for c in sweep.runs}
         self.est = {h: run_seconds(cfgs[h]) for h in todo}
         self.done_est = 0.0
         self.done_wall = 0.0
@@ -245,7 +246,7 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
         futures[fut] = h
         catalog.mark_submitted(h)
 
-    catalog_cfg = {c.config_hash(): c for c in sweep.runs}
+    catalog_cfg = {run_key(c): c for c in sweep.runs}
     running: set[str] = set()
     try:
         for h in todo:
