@@ -214,7 +214,10 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
     own_client = client is None
     if own_client:
         if scheduler:
-            client = Client(scheduler, timeout="30s")
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ConfigError("scheduler", f"cannot connect to {scheduler}: {exc}") from None
         else:
             cluster = _local_cluster(workers)
             client = Client(cluster)
