@@ -67,8 +67,9 @@ def test_bookkeeping(short_run):
 
 def test_same_config_same_result(short_run):
     result, _ = short_run
-    again = run_experiment(RunConfig.build(**SHORT))
-    strip = lambda s: {k: v for k, v in s.items() if k != "wall_time"}  # noqa: E731
+    again = run_experiment(RunConfig.build(**SHORT))  # no run folder, hence no checkpoints
+    timing = ("wall_time", "checkpoints", "checkpoint_time")
+    strip = lambda s: {k: v for k, v in s.items() if k not in timing}  # noqa: E731
     assert strip(again.summary) == strip(result.summary)
     assert again.rows == result.rows
     other = run_experiment(RunConfig.build(**{**SHORT, "seed": 2}))

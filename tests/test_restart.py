@@ -152,11 +152,12 @@ def test_adaptive_interval(tmp_path):
     assert np.all(gaps >= cfg.rest_min_time - 1e-9) and np.all(gaps <= cfg.interval + 1e-9)
     assert np.sum(np.isclose(gaps, cfg.rest_min_time)) >= len(gaps) // 2
     assert result.summary["protocol"] == "adaptive" and result.summary["regime"] == "triggered"
-    fixed = run_experiment(RunConfig.build(**{**FAST, "interval": 3.0, "checkpoint_every": 0}))
-    assert fixed.summary["protocol"] == "fixed"
-    assert result.summary["sim_time"] < 0.5 * fixed.summary["sim_time"]
-    # the pile before the first extraction is the same in both protocols
-    assert result.summary["z0"] == fixed.summary["z0"]
+    # the same stages before the first extraction: the same pile as the fixed protocol's
+    fixed = Experiment(RunConfig.build(**{**FAST, "interval": 3.0, "checkpoint_every": 0, "max_extractions": 0}))
+    fixed_result = fixed.run()
+    assert fixed_result.summary["protocol"] == "fixed"
+    assert result.summary["z0"] == fixed_result.summary["z0"]
+    assert result.summary["sim_time"] < 1.3 + 0.5 * 3.0 * result.summary["n_extractions"]
 
 
 def test_adaptive_needs_room_under_its_cap():
