@@ -199,6 +199,6 @@ def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Pat
         ax.set_ylabel("mean coordination number z")
         ax.set_title(f"{tag} dashed: model eq. 5; star: z_c")
         ax.set_ylim(min(z_low) - 0.3, max(z_high) + 0.1)  # the collapse itself drops off the bottom
-    ax_a.legend(loc="lower left", fontsize=8)
+    ax_b.legend(loc="upper right", fontsize=8)
     fig.suptitle("Figure 5: mean coordination number during the extractions")
     return save(fig, out, pdf)
