@@ -30,6 +30,34 @@ from ..numerics import KERNEL
 KN, KT, CN, CT, MU = 0, 1, 2, 3, 4
 
 
+@njit(inline="always", **KERNEL)
+def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, wiy, wiz, wjx, wjy, wjz,
+                    nox, noy, noz, fsx, fsy, fsz, kn, kt, cn, ct, mu, dt):
+    """One sphere-sphere contact (scalars only): d = x_j - x_i with |d|^2 = r2 <= (ri + rj)^2, the
+    velocities and spins of both, the previous normal and the stored spring.
+
+    Returns (n (3), a1, a2, fn, new spring (3), total tangential force (3)): the force on body j is
+    fn n + ft, its opposite on i; the torques are -a1 (n x F) on i and a2 (n x F) on j.
+    """
+    dist = math.sqrt(r2)
+    inv = 1.0 / dist
+    nx = dx * inv
+    ny = dy * inv
+    nz = dz * inv
+    delta = ri + rj - dist
+    a1 = ri - 0.5 * delta  # branch c1 = a1 n
+    a2 = -(rj - 0.5 * delta)  # branch c2 = a2 n
+    # relative velocity of i w.r.t. j at the contact point: (v_i + w_i x c1) - (v_j + w_j x c2)
+    vx = (vix + a1 * (wiy * nz - wiz * ny)) - (vjx + a2 * (wjy * nz - wjz * ny))
+    vy = (viy + a1 * (wiz * nx - wix * nz)) - (vjy + a2 * (wjz * nx - wjx * nz))
+    vz = (viz + a1 * (wix * ny - wiy * nx)) - (vjz + a2 * (wjx * ny - wjy * nx))
+    wsum_n = nox * (wix + wjx) + noy * (wiy + wjy) + noz * (wiz + wjz)
+    fsx, fsy, fsz = rotate_shear(fsx, fsy, fsz, nox, noy, noz, nx, ny, nz, wsum_n, dt)
+    fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
+                                                          kn, kt, cn, ct, mu, dt)
+    return nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz
+
+
 @njit(**KERNEL)
 def pair_forces(pos, vel, omega, radius, force, torque,
                 pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt):
@@ -60,26 +88,11 @@ def pair_forces(pos, vel, omega, radius, force, torque,
                     pair_ft[k, q] = 0.0
                 pair_fn[k] = 0.0
             continue
-        dist = math.sqrt(r2)
-        inv = 1.0 / dist
-        nx = dx * inv
-        ny = dy * inv
-        nz = dz * inv
-        delta = rsum - dist
-        a1 = radius[i] - 0.5 * delta  # branch c1 = a1 n
-        a2 = -(radius[j] - 0.5 * delta)  # branch c2 = a2 n
-        # relative velocity of i w.r.t. j at the contact point: (v_i + w_i x c1) - (v_j + w_j x c2)
-        vx = (vel[i, 0] + a1 * (omega[i, 1] * nz - omega[i, 2] * ny)) - (vel[j, 0] + a2 * (omega[j, 1] * nz - omega[j, 2] * ny))
-        vy = (vel[i, 1] + a1 * (omega[i, 2] * nx - omega[i, 0] * nz)) - (vel[j, 1] + a2 * (omega[j, 2] * nx - omega[j, 0] * nz))
-        vz = (vel[i, 2] + a1 * (omega[i, 0] * ny - omega[i, 1] * nx)) - (vel[j, 2] + a2 * (omega[j, 0] * ny - omega[j, 1] * nx))
-        nox = pair_normal[k, 0]
-        noy = pair_normal[k, 1]
-        noz = pair_normal[k, 2]
-        wsum_n = nox * (omega[i, 0] + omega[j, 0]) + noy * (omega[i, 1] + omega[j, 1]) + noz * (omega[i, 2] + omega[j, 2])
-        fsx, fsy, fsz = rotate_shear(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
-                                     nox, noy, noz, nx, ny, nz, wsum_n, dt)
-        fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
-                                                              kn, kt, cn, ct, mu, dt)
+        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz = sphere_pair_law(
+            dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
+            omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+            pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
+            kn, kt, cn, ct, mu, dt)
         pair_shear[k, 0] = fsx
         pair_shear[k, 1] = fsy
         pair_shear[k, 2] = fsz

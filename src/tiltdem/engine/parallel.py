@@ -18,13 +18,10 @@ runs with and without threads follow different (equally valid) trajectories.
 
 from __future__ import annotations
 
-import math
-
 from numba import njit, prange
 
-from ..contact.law import rotate_shear, viscoelastic_force
 from ..numerics import KERNEL
-from .forces import CN, CT, KN, KT, MU
+from .forces import CN, CT, KN, KT, MU, sphere_pair_law
 
 PARALLEL = dict(KERNEL, parallel=True)
 
@@ -52,7 +49,7 @@ def build_adjacency(n, pair_i, pair_j, n_pairs, adj_start, adj_k):
 @njit(**PARALLEL)
 def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft,
                       coef, dt, pf, pti, ptj):
-    """The law of ``forces.pair_forces`` for every pair, into per-pair force and torque buffers."""
+    """``forces.sphere_pair_law`` for every pair, into per-pair force and torque buffers."""
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]
@@ -78,25 +75,11 @@ def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_she
                 pti[k, q] = 0.0
                 ptj[k, q] = 0.0
             continue
-        dist = math.sqrt(r2)
-        inv = 1.0 / dist
-        nx = dx * inv
-        ny = dy * inv
-        nz = dz * inv
-        delta = rsum - dist
-        a1 = radius[i] - 0.5 * delta
-        a2 = -(radius[j] - 0.5 * delta)
-        vx = (vel[i, 0] + a1 * (omega[i, 1] * nz - omega[i, 2] * ny)) - (vel[j, 0] + a2 * (omega[j, 1] * nz - omega[j, 2] * ny))
-        vy = (vel[i, 1] + a1 * (omega[i, 2] * nx - omega[i, 0] * nz)) - (vel[j, 1] + a2 * (omega[j, 2] * nx - omega[j, 0] * nz))
-        vz = (vel[i, 2] + a1 * (omega[i, 0] * ny - omega[i, 1] * nx)) - (vel[j, 2] + a2 * (omega[j, 0] * ny - omega[j, 1] * nx))
-        nox = pair_normal[k, 0]
-        noy = pair_normal[k, 1]
-        noz = pair_normal[k, 2]
-        wsum_n = nox * (omega[i, 0] + omega[j, 0]) + noy * (omega[i, 1] + omega[j, 1]) + noz * (omega[i, 2] + omega[j, 2])
-        fsx, fsy, fsz = rotate_shear(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
-                                     nox, noy, noz, nx, ny, nz, wsum_n, dt)
-        fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
-                                                              kn, kt, cn, ct, mu, dt)
+        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz = sphere_pair_law(
+            dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
+            omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+            pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
+            kn, kt, cn, ct, mu, dt)
         pair_shear[k, 0] = fsx
         pair_shear[k, 1] = fsy
         pair_shear[k, 2] = fsz
