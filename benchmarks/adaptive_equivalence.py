@@ -107,7 +107,9 @@ def summarise(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--runs", nargs="+", default=["1:30", "2:10"], help="scale:seeds pairs (default 1:30 2:10)")
+    ap.add_argument("--runs", nargs="+", default=["1:30", "2:10"],
+                    help="scale:count (seeds 1..count) or scale:first-last (default 1:30 2:10)")
+    ap.add_argument("--merge", nargs="*", default=[], help="other .jsonl result files to include in the report")
     ap.add_argument("--theta", type=float, default=20.0)
     ap.add_argument("--set", nargs="*", default=[], help="extra RunConfig fields, name=value (e.g. rest_min_time=0.3)")
     ap.add_argument("--out", default="benchmarks/results/adaptive_equivalence.json")
@@ -120,11 +122,15 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     log = out.with_suffix(".jsonl")
     rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    for other in args.merge:
+        rows += [json.loads(line) for line in Path(other).read_text().splitlines()]
     done = {(r["scale"], r["seed"], r["protocol"]) for r in rows}
     plan = []
-    for item in args.runs:
-        scale, count = (int(x) for x in item.split(":"))
-        for seed in range(1, count + 1):
+    for item in args.runs:  # "scale:count" (seeds 1..count) or "scale:first-last"
+        scale_text, seeds_text = item.split(":")
+        scale = int(scale_text)
+        first, last = (int(x) for x in seeds_text.split("-")) if "-" in seeds_text else (1, int(seeds_text))
+        for seed in range(first, last + 1):
             for adaptive in (False, True):
                 plan.append((scale, seed, adaptive))
     todo = [p for p in plan if (p[0], p[1], "adaptive" if p[2] else "fixed") not in done]
