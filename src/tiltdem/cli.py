@@ -210,7 +210,9 @@ class _ProgressBar:
         self.w0 = time.perf_counter()
 
     def _total(self, n: int) -> float:
-        return self.t_stages + self.cfg.interval * n
+        # adaptive: most intervals end at rest_min_time on a pile at rest
+        per = self.cfg.rest_min_time if self.cfg.adaptive_interval else self.cfg.interval
+        return self.t_stages + per * n
 
     def update(self, info: dict) -> None:
         t, n = info["t"], info["n"]
