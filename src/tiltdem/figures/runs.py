@@ -182,6 +182,8 @@ def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Pat
         z = tab["z_mean"].to_numpy()
         colour = f"C{k % 10}"
         label = f"W = {8 * cfg.scale} d (N0 = {cfg.n0}), theta = {cfg.theta:g}, seed {cfg.seed}"
+        if cfg.adaptive_interval:
+            label += ", adaptive"
         ax_a.plot(n, z, "o-", ms=2.5, color=colour, label=label)
         ax_b.plot(n / cfg.n0, z, "o-", ms=2.5, color=colour, label=label)
         n_model = np.arange(0, int(n.max()) + 1)
