@@ -125,7 +125,7 @@ def _png_ok(path) -> None:
     assert img[..., :3].std() > 0.05  # not blank
 
 
-@pytest.mark.parametrize("command", ["fig1", "fig3", "fig4"])
+@pytest.mark.parametrize("command", ["fig1", "fig3", "fig4", "energy"])
 def test_single_run_figures(avalanche_run, tmp_path, command, capsys):
     out = tmp_path / f"{command}.png"
     assert main([command, str(avalanche_run), "--out", str(out)]) == 0

@@ -3,6 +3,7 @@
     tiltdem model --z0 5.22 --zc 4.27 --n0 846          # eq. 6 and eq. 7
     tiltdem model runs/*                                 # z0, z_c, n_c estimated from runs, per N0
     tiltdem fig1 RUN | fig3 RUN [--n 0 60 120] | fig4 RUN | fig5 RUN [RUN ...]   [--out F.png] [--pdf]
+    tiltdem energy RUN                                   # kinetic-energy trace, whole run and collapse
     tiltdem fields RUN --n 0                             # per-sphere z_i, E_i, psi6, contact split (CSV)
     tiltdem movie RUN [--colour z|E|random] [--fps 10]
     tiltdem export RUN --vtk [--frame world|plane]
@@ -129,6 +130,15 @@ def cmd_fig5(args):
     return 0
 
 
+@_guarded
+def cmd_energy(args):
+    from ..figures.runs import energy_trace
+
+    run = _open_runs([args.run])[0]
+    _print_written(energy_trace(run, _out(args, run, "energy"), args.pdf))
+    return 0
+
+
 # ---------------------------------------------------------------------- fields, movie, export
 @_guarded
 def cmd_fields(args):
@@ -238,6 +248,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p4 = fig("fig4", "Figure 4: consecutive frames of the collapse after the critical extraction", cmd_fig4)
     p4.add_argument("--frames", type=int, default=6, help="number of frames (default 6)")
     fig("fig5", "Figure 5: z_mean vs n and vs n/N0 for several runs, with the model (eq. 5)", cmd_fig5, multi=True)
+    fig("energy", "the kinetic-energy trace of a run, and around its collapse", cmd_energy)
 
     f = sub.add_parser("fields", help="per-sphere z_i, E_i, psi6 and contact split at a snapshot, as CSV")
     f.add_argument("run")

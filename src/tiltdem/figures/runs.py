@@ -204,3 +204,36 @@ def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Pat
     ax_b.legend(loc="upper right", fontsize=8)
     fig.suptitle("Figure 5: mean coordination number during the extractions")
     return save(fig, out, pdf)
+
+
+def energy_trace(run: Run, out: str | Path, pdf: bool = False) -> list[Path]:
+    """The kinetic-energy trace: (a) the whole run (log scale, extractions marked), (b) around the
+    collapse, with the number of spheres left in the scene."""
+    tr = run.trace
+    if tr.empty:
+        raise FigureError(f"{run.folder}: no kinetic-energy trace stored")
+    cfg = run.config
+    fig, (ax_a, ax_b) = figure(1, 2, figsize=(11, 4))
+    floor = max(float(tr["E_kinetic"][tr["E_kinetic"] > 0].min()) if (tr["E_kinetic"] > 0).any() else 1e-30, 1e-30)
+    ax_a.semilogy(tr["t"], np.maximum(tr["E_kinetic"], floor), lw=0.8)
+    for t in run.table["t"].iloc[:-1]:
+        ax_a.axvline(t, color="0.85", lw=0.5, zorder=0)
+    ax_a.set_xlabel("t [s]")
+    ax_a.set_ylabel("kinetic energy [J]")
+    ax_a.set_title("(a) whole run; grey: extractions (the plateaus at 4e-4 J\nare the extracted sphere rising)")
+    near = run.trace_around_collapse(before=3.0)
+    if near.empty:
+        ax_b.text(0.5, 0.5, "no avalanche in this run", ha="center", va="center", transform=ax_b.transAxes)
+        ax_b.set_axis_off()
+    else:
+        ax_b.semilogy(near["t"], np.maximum(near["E_kinetic"], floor), lw=1.0, label="kinetic energy")
+        ax_b.set_xlabel("t [s]")
+        ax_b.set_ylabel("kinetic energy [J]")
+        twin = ax_b.twinx()
+        twin.plot(near["t"], near["N_active"], color="C1", lw=1.0, label="spheres in the scene")
+        twin.set_ylabel("spheres in the scene", color="C1")
+        t_s = float(run.table.loc[run.n_s - 1, "t"]) if run.n_s and run.n_s >= 1 else 0.0
+        ax_b.axvline(t_s, color="k", ls="--", lw=0.8)
+        ax_b.set_title(f"(b) the collapse; dashed: extraction n_s = {run.n_s}")
+    fig.suptitle(f"Kinetic energy, N0 = {cfg.n0}, theta = {cfg.theta:g} deg, seed {cfg.seed}")
+    return save(fig, out, pdf)
