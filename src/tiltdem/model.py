@@ -120,12 +120,13 @@ class ModelFit:
     n0: int
     n_c_model: tuple[float, float, float]  # eq. 6 at (mean, band low, band high)
     phi_c: float  # eq. 7 from the model's n_c
+    phi_c_measured: float  # eq. 7 from the measured mean n_c
 
     def report(self) -> str:
         m, lo, hi = self.n_c_model
         return (f"N0 = {self.n0}: z0 = {self.z0}\n  z_c = {self.zc}\n  n_c measured = {self.n_c}\n"
                 f"  n_c model (eq. 6) = {m:.1f} [{lo:.1f}, {hi:.1f}] from the z_c band\n"
-                f"  phi_c (eq. 7) = {self.phi_c:.3f}")
+                f"  phi_c (eq. 7) = {self.phi_c:.3f} from the model's n_c, {self.phi_c_measured:.3f} from the measured n_c")
 
 
 def fit_runs(summaries: Sequence[dict]) -> ModelFit:
@@ -146,4 +147,5 @@ def fit_runs(summaries: Sequence[dict]) -> ModelFit:
     else:
         band = n_c_band(z0.mean, zc, n0)
         phi = phi_c(band[0], n0)
-    return ModelFit(z0, zc, nc, n0, band, phi)
+    phi_measured = phi_c(nc.mean, n0) if nc.count else math.nan
+    return ModelFit(z0, zc, nc, n0, band, phi, phi_measured)
