@@ -54,6 +54,7 @@ def main() -> None:
     from distributed import Client, LocalCluster
 
     from tiltdem.sweeps import parse_sweep, run_sweep
+    from tiltdem.sweeps.keys import run_key
     from tiltdem.sweeps.runner import execute_run
     from tiltdem.sweeps.sweep import WORKER_ENV
 
@@ -72,7 +73,7 @@ def main() -> None:
     t0 = time.perf_counter()
     wall = 0.0
     for cfg in sweep.runs:
-        res = execute_run(cfg.model_dump_json(), str(plain_dir), cfg.config_hash())
+        res = execute_run(cfg.model_dump_json(), str(plain_dir), run_key(cfg))
         wall += res["summary"]["wall_time"]
     t_plain = time.perf_counter() - t0
     rows.append(("plain loop, 1 process", t_plain))
