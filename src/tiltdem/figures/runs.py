@@ -143,22 +143,20 @@ def figure3(run: Run, out: str | Path, numbers: Sequence[int] | None = None, pdf
 
 
 def figure4(run: Run, out: str | Path, count: int = 6, pdf: bool = False) -> list[Path]:
-    """Figure 4: ``count`` frames of the collapse, evenly spread from the critical extraction n_s
-    to the frame after which (nearly) everything has left or stopped."""
+    """Figure 4: ``count`` frames of the collapse, evenly spread from the last quiet frame after the
+    critical extraction n_s (kinetic energy below 1e-3 of its peak) to the peak of the kinetic energy."""
     if run.n_c is None:
         raise FigureError(f"{run.folder}: no avalanche in this run (regime {run.summary.get('regime')}), nothing to show")
     frames = run.collapse_frames()
     if not frames:
         raise FigureError(f"{run.folder}: no collapse frames stored (run made with collapse_intervals = 0 or "
                           "by tiltdem < 0.2)")
-    # stop where the kinetic energy has fallen back below 2 % of its peak (the pile has gone or stopped)
+    # from the last quiet frame (kinetic energy below 1e-3 of its peak) to the peak: the failure spreading
     ke = np.array([float((f.velocity ** 2).sum()) for f in frames])
     peak = int(ke.argmax())
-    end = len(frames) - 1
-    quiet = np.flatnonzero(ke[peak:] < 0.02 * ke[peak])
-    if quiet.size:
-        end = peak + int(quiet[0])
-    pick = np.unique(np.linspace(0, end, min(count, end + 1)).round().astype(int))
+    quiet = np.flatnonzero(ke[: peak + 1] < 1e-3 * ke[peak])
+    start = int(quiet[-1]) if quiet.size else 0
+    pick = np.unique(np.linspace(start, peak, min(count, peak - start + 1)).round().astype(int))
     states = [frames[k] for k in pick]
     t0 = float(run.table.loc[run.n_s - 1, "t"]) if run.n_s and run.n_s >= 1 else 0.0
     labels = [f"t - t(n_s) = {st.t - t0:.1f} s" for st in states]
