@@ -199,7 +199,8 @@ def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Pat
         ax.set_ylabel("mean coordination number z")
         ax.set_title(f"{tag} dashed: model eq. 5; star: z_c")
         ax.set_ylim(min(z_low) - 0.3, max(z_high) + 0.1)  # the collapse itself drops off the bottom
-    ax_b.legend(loc="upper right", fontsize=8)
+    handles, labels = ax_a.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, 0.0))
     fig.suptitle("Figure 5: mean coordination number during the extractions")
     return save(fig, out, pdf)
 
