@@ -19,10 +19,13 @@ run.h5 layout:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +37,33 @@ from ..errors import ConfigError
 COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",
            "F_floor", "F_fence", "step")
 INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """Hold Ctrl-C (SIGINT) until the block is done, so that a row is written to both the CSV and
+    run.h5 or to neither; the KeyboardInterrupt comes right after. A no-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def _uninterrupted(method):
+    """Run a writer method under ``deferred_interrupt``."""
+    def wrapper(*args, **kwargs):
+        with deferred_interrupt():
+            return method(*args, **kwargs)
+    wrapper.__doc__ = method.__doc__
+    wrapper.__name__ = method.__name__
+    return wrapper
 
 
 def check_writable(folder: Path) -> None:
@@ -144,15 +174,17 @@ class RunWriter:
         return self
 
     def add_row(self, row: dict[str, Any]) -> None:
-        self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
-        self._csv_file.flush()
-        g = self.h5["extractions"]
-        for c in COLUMNS:
-            ds = g[c]
-            ds.resize((ds.shape[0] + 1,))
-            ds[-1] = row[c]
-        self.h5.flush()
+        with deferred_interrupt():
+            self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
+            self._csv_file.flush()
+            g = self.h5["extractions"]
+            for c in COLUMNS:
+                ds = g[c]
+                ds.resize((ds.shape[0] + 1,))
+                ds[-1] = row[c]
+            self.h5.flush()
 
+    @_uninterrupted
     def add_trace(self, trace: np.ndarray) -> None:
         """Append rows (t, E_kinetic, N_active)."""
         if trace.shape[0] == 0:
@@ -164,6 +196,7 @@ class RunWriter:
             ds.resize((m + trace.shape[0],))
             ds[m:] = trace[:, k]
 
+    @_uninterrupted
     def add_snapshot(self, snap: dict[str, Any]) -> None:
         name = f"n_{int(snap['n']):05d}"
         g = self.h5["snapshots"]
@@ -176,6 +209,7 @@ class RunWriter:
             s.attrs[key] = snap[key]
         self.h5.flush()
 
+    @_uninterrupted
     def add_frame(self, frame: dict[str, Any]) -> None:
         g = self.h5["frames"]
         s = g.create_group(f"f_{len(g):06d}")
