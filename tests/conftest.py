@@ -3,6 +3,7 @@ share compiled state simply by running in one pytest process."""
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -20,3 +21,11 @@ RADIUS = 0.02  # m
 def law() -> ContactLaw:
     """The paper's law: kn = 1e4 N/m, kt = 0.5 kn, e = 0.7, mu = 0.7, rigid walls."""
     return ContactLaw.from_restitution(mass=MASS)
+
+
+# property-based tests: a fixed example sequence in CI (reproducible), fresh random ones elsewhere
+if os.environ.get("CI"):
+    from hypothesis import settings
+
+    settings.register_profile("ci", derandomize=True)
+    settings.load_profile("ci")

@@ -40,8 +40,8 @@ class RunConfig(BaseModel):
     # --- the contact law
     kn: float = Field(1.0e4, gt=0.0, le=1e9, description="normal stiffness per contact k_n [N/m]")
     kt_ratio: float = Field(0.5, gt=0.0, le=10.0, description="tangential stiffness k_t / k_n [-]")
-    restitution: float = Field(0.7, gt=0.0, le=1.0, description="normal restitution e_n [-]")
-    tangential_restitution: float = Field(0.7, gt=0.0, le=1.0, description="restitution e_t setting c_t [-]")
+    restitution: float = Field(0.7, ge=1e-6, le=1.0, description="normal restitution e_n [-]")
+    tangential_restitution: float = Field(0.7, ge=1e-6, le=1.0, description="restitution e_t setting c_t [-]")
     normal_damping: Literal["clamped_exact", "classic"] = Field(
         "clamped_exact", description="c_n rule: exact e_n for the clamped law, or the unclamped formula")
     wall_mass: Literal["rigid", "yade"] = Field(
@@ -107,7 +107,13 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_dt(self) -> "RunConfig":
-        dt_max = self.contact_law().max_stable_dt(self.mass)
+        try:
+            dt_max = self.contact_law().max_stable_dt(self.mass)
+        except (ZeroDivisionError, OverflowError, ValueError) as exc:
+            raise ValueError(f"kn = {self.kn:g} N/m with mass = {self.mass:g} kg gives no usable contact law "
+                             f"({exc})") from None
+        if not (math.isfinite(dt_max) and dt_max > 0.0):
+            raise ValueError(f"kn = {self.kn:g} N/m with mass = {self.mass:g} kg gives no stable time step")
         if self.dt > dt_max:
             raise ValueError(f"dt = {self.dt:g} s is too large for stability: must be <= {dt_max:.3g} s "
                              f"(0.2 pi / omega_max for kn = {self.kn:g} N/m, m = {self.mass:g} kg)")

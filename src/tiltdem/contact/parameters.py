@@ -80,8 +80,13 @@ def cn_clamped_exact(e: float, kn: float, m_eff: float) -> float:
     if e == 1.0:
         return 0.0
     lo, hi = 0.0, 2.0 * math.sqrt(kn * m_eff)  # hi = critical damping, e = exp(-2) = 0.135
-    while restitution_clamped(hi, kn, m_eff) > e:
+    hi = max(hi, 1e-300)  # kn m_eff can underflow to 0 for absurd inputs: the doubling still ends
+    for _ in range(4000):
+        if not restitution_clamped(hi, kn, m_eff) > e:
+            break
         hi *= 2.0
+    else:
+        raise ValueError(f"restitution {e} cannot be reached with kn = {kn} N/m, m_eff = {m_eff} kg")
     for _ in range(200):
         mid = 0.5 * (lo + hi)
         if restitution_clamped(mid, kn, m_eff) > e:
