@@ -4,6 +4,7 @@ share compiled state simply by running in one pytest process."""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -22,6 +23,11 @@ def law() -> ContactLaw:
     """The paper's law: kn = 1e4 N/m, kt = 0.5 kn, e = 0.7, mu = 0.7, rigid walls."""
     return ContactLaw.from_restitution(mass=MASS)
 
+
+# a shell starts background jobs with SIGINT ignored, and children inherit that: the Ctrl-C tests
+# (this process, and the CLIs it starts) need it live, as in a terminal
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # property-based tests: a fixed example sequence in CI (reproducible), fresh random ones elsewhere
 if os.environ.get("CI"):
