@@ -42,9 +42,10 @@ INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
 @contextlib.contextmanager
 def deferred_interrupt():
     """Hold Ctrl-C (SIGINT) until the block is done, so that a row is written to both the CSV and
-    run.h5 or to neither; the KeyboardInterrupt comes right after. A no-op outside the main thread."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    run.h5 or to neither; the KeyboardInterrupt comes right after. A no-op outside the main thread
+    and where SIGINT is ignored."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield  # not the main thread, or Ctrl-C ignored anyway (a background job)
         return
     caught = []
     previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
