@@ -91,33 +91,21 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- figures
-@_guarded
-def cmd_fig1(args):
-    from ..figures.runs import figure1
+def _single_run_figure(name: str, draw: str, options=lambda args: {}):
+    """A handler drawing ``figures.runs.<draw>`` from one run folder into RUN/figures/<name>.png."""
+    @_guarded
+    def handler(args: argparse.Namespace) -> int:
+        from ..figures import runs as figures
 
-    run = _open_runs([args.run])[0]
-    _print_written(figure1(run, _out(args, run, "fig1"), args.pdf))
-    return 0
-
-
-@_guarded
-def cmd_fig3(args):
-    from ..figures.runs import figure3
-
-    run = _open_runs([args.run])[0]
-    _print_written(figure3(run, _out(args, run, "fig3"), args.n, args.pdf))
-    return 0
+        run = _open_runs([args.run])[0]
+        _print_written(getattr(figures, draw)(run, _out(args, run, name), pdf=args.pdf, **options(args)))
+        return 0
+    return handler
 
 
-@_guarded
-def cmd_fig4(args):
-    from ..figures.runs import figure4
-
-    if args.frames < 1:
-        return _fail(f"frames must be >= 1, got {args.frames}")
-    run = _open_runs([args.run])[0]
-    _print_written(figure4(run, _out(args, run, "fig4"), args.frames, args.pdf))
-    return 0
+cmd_fig1 = _single_run_figure("fig1", "figure1")
+cmd_fig3 = _single_run_figure("fig3", "figure3", lambda args: {"numbers": args.n})
+cmd_fig4 = _single_run_figure("fig4", "figure4", lambda args: {"count": args.frames})
 
 
 @_guarded
@@ -130,13 +118,7 @@ def cmd_fig5(args):
     return 0
 
 
-@_guarded
-def cmd_energy(args):
-    from ..figures.runs import energy_trace
-
-    run = _open_runs([args.run])[0]
-    _print_written(energy_trace(run, _out(args, run, "energy"), args.pdf))
-    return 0
+cmd_energy = _single_run_figure("energy", "energy_trace")
 
 
 # ---------------------------------------------------------------------- fields, movie, export

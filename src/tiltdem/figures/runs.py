@@ -145,6 +145,8 @@ def figure3(run: Run, out: str | Path, numbers: Sequence[int] | None = None, pdf
 def figure4(run: Run, out: str | Path, count: int = 6, pdf: bool = False) -> list[Path]:
     """Figure 4: ``count`` frames of the collapse, evenly spread from the last quiet frame after the
     critical extraction n_s (kinetic energy below 1e-3 of its peak) to the peak of the kinetic energy."""
+    if count < 1:
+        raise FigureError(f"frames must be >= 1, got {count}")
     if run.n_c is None:
         raise FigureError(f"{run.folder}: no avalanche in this run (regime {run.summary.get('regime')}), nothing to show")
     frames = run.collapse_frames()
