@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from matplotlib.collections import EllipseCollection, PatchCollection
 from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
 from matplotlib.patches import Rectangle
 
+from ..geometry.frame import box_corners, to_world
 from ..geometry.lattice import Fence
 
 Z_CMAP = ListedColormap(["#3b0f70", "#5c2a9d", "#2c7fb8", "#41b6c4", "#7fcdbb", "#fdae61", "#d7191c"], name="z")
@@ -62,20 +61,9 @@ def energy_norm(values: list[np.ndarray]) -> LogNorm:
     return LogNorm(lo, hi)
 
 
-def world(points: np.ndarray, theta_deg: float) -> np.ndarray:
-    """Plane frame -> world frame (z up): rotation by theta about x."""
-    th = math.radians(theta_deg)
-    c, s = math.cos(th), math.sin(th)
-    p = np.asarray(points, dtype=float)
-    return np.column_stack([p[:, 0], c * p[:, 1] - s * p[:, 2], s * p[:, 1] + c * p[:, 2]])
-
-
 def box_faces(lo, hi) -> list[np.ndarray]:
     """The six faces of an axis-aligned box as 4x3 corner arrays."""
-    x0, y0, z0 = lo
-    x1, y1, z1 = hi
-    c = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
-                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]])
+    c = box_corners(lo, hi)
     idx = [(0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (2, 3, 7, 6), (1, 2, 6, 5), (0, 3, 7, 4)]
     return [c[list(f)] for f in idx]
 
@@ -104,19 +92,17 @@ def tilted_view(ax, position: np.ndarray, ids: np.ndarray, fence: Fence, d: floa
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     ax.computed_zorder = False  # floor, then fence, then spheres (sorted among themselves)
-    pad = 1.0 * d
-    floor = np.array([[fence.x_min - pad, fence.y_min - pad, 0], [fence.x_max + pad, fence.y_min - pad, 0],
-                      [fence.x_max + pad, fence.y_max + pad, 0], [fence.x_min - pad, fence.y_max + pad, 0]])
-    ax.add_collection3d(Poly3DCollection([world(floor, theta) / d], facecolor=(0.85, 0.85, 0.8, 1.0),
+    floor = fence.floor_corners(1.0 * d)
+    ax.add_collection3d(Poly3DCollection([to_world(floor, theta) / d], facecolor=(0.85, 0.85, 0.8, 1.0),
                                          edgecolor="0.5", zorder=0))
-    faces = [world(f, theta) / d for lo, hi in fence.plates() for f in box_faces(lo, hi)]
+    faces = [to_world(f, theta) / d for lo, hi in fence.plates() for f in box_faces(lo, hi)]
     ax.add_collection3d(Poly3DCollection(faces, facecolor=(0.3, 0.3, 0.3, 0.9), edgecolor="0.2", linewidths=0.2,
                                          zorder=1))
-    pw = world(position, theta) / d
+    pw = to_world(position, theta) / d
     mesh = sphere_mesh(pw, 0.5, random_colours(ids))
     mesh.set_zorder(2)
     ax.add_collection3d(mesh)
-    fw = world(floor, theta) / d
+    fw = to_world(floor, theta) / d
     ax.set_xlim(fw[:, 0].min(), fw[:, 0].max())
     ax.set_ylim(fw[:, 1].min(), fw[:, 1].max())
     ax.set_zlim(fw[:, 2].min() - 1, fw[:, 2].max() + 1)

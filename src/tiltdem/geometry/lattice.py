@@ -73,6 +73,12 @@ class Fence:
             ((self.x_max, self.y_min, 0.0), (self.x_max + t, self.y_max, h)),  # right side
         ]
 
+    def floor_corners(self, margin: float) -> np.ndarray:
+        """The floor rectangle ``margin`` [m] beyond the fence's inner faces, as 4 corners (z = 0)."""
+        x0, x1 = self.x_min - margin, self.x_max + margin
+        y0, y1 = self.y_min - margin, self.y_max + margin
+        return np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+
     def inside(self, pos: np.ndarray) -> np.ndarray:
         """True where a centre lies within the footprint."""
         return ((pos[:, 0] >= self.x_min) & (pos[:, 0] <= self.x_max)

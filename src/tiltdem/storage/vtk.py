@@ -9,12 +9,13 @@ The XML is VTK's UnstructuredGrid format 0.1 with ASCII data arrays.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Callable, Literal, Sequence
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+
+from ..geometry.frame import box_corners, to_world
 
 VTK_VERTEX, VTK_QUAD, VTK_HEXAHEDRON = 1, 9, 12
 
@@ -61,21 +62,6 @@ def write_vtu(path: Path, points: np.ndarray, cells: Sequence[tuple[int, Sequenc
     tmp.replace(path)
 
 
-def to_world(points: np.ndarray, theta_deg: float) -> np.ndarray:
-    """Plane frame -> world frame (z up): rotation by theta about the x axis."""
-    th = math.radians(theta_deg)
-    c, s = math.cos(th), math.sin(th)
-    p = np.asarray(points, dtype=float).reshape(-1, 3)
-    return np.column_stack([p[:, 0], c * p[:, 1] - s * p[:, 2], s * p[:, 1] + c * p[:, 2]])
-
-
-def _box_points(lo, hi) -> np.ndarray:
-    x0, y0, z0 = lo
-    x1, y1, z1 = hi
-    return np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
-                     [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]])
-
-
 def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world", include_frames: bool = True,
                progress: Callable[[int, int], None] | None = None) -> Path:
     """Write ``out``/run.pvd, ``out``/walls.vtu and one ``state_XXXXX.vtu`` per snapshot (and collapse frame)."""
@@ -93,11 +79,9 @@ def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world",
     pts, cells = [], []
     for lo, hi in fence.plates():
         base = len(pts) * 8
-        pts.append(_box_points(lo, hi))
+        pts.append(box_corners(lo, hi))
         cells.append((VTK_HEXAHEDRON, list(range(base, base + 8))))
-    m = 2 * d
-    floor = np.array([[fence.x_min - m, fence.y_min - m, 0], [fence.x_max + m, fence.y_min - m, 0],
-                      [fence.x_max + m, fence.y_max + m, 0], [fence.x_min - m, fence.y_max + m, 0]])
+    floor = fence.floor_corners(2 * d)
     all_pts = np.vstack(pts + [floor])
     cells.append((VTK_QUAD, list(range(len(all_pts) - 4, len(all_pts)))))
     part = np.array([1] * (8 * len(pts)) + [0] * 4, dtype=np.int64)  # per point: 1 fence, 0 floor
