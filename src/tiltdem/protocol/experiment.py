@@ -163,12 +163,8 @@ class Experiment:
         if n != self._frames_n:
             self._frames.append([])
             self._frames_n = n
-        sc = self.scene
-        z, e, _ = scene_fields(sc, self.cfg.contact_threshold)
-        ids = sc.ids
-        self._frames[-1].append({"n": n, "t": round(sc.time, 9), "step": sc.step, "id": ids.astype(np.int64),
-                                 "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(),
-                                 "z": z[ids].astype(np.int64), "E": e[ids].copy()})
+        z, e, _ = scene_fields(self.scene, self.cfg.contact_threshold)
+        self._frames[-1].append(self._state(n, z, e))
 
     def n_in_system(self) -> int:
         """N_in: spheres not (yet) migrated and not being extracted: inside the footprint or within
@@ -199,14 +195,21 @@ class Experiment:
         self._last_fields = (z, e)
         return row
 
-    def _snapshot(self, n: int, reason: str) -> dict[str, Any]:
+    def _state(self, n: int, z: np.ndarray, e: np.ndarray) -> dict[str, Any]:
+        """The spheres in the scene now (id, position, velocity, z_i, E_i), labelled with extraction n."""
         sc = self.scene
-        z, e = self._last_fields
         ids = sc.ids
-        inside = self.fence.inside(sc.pos[ids])
-        return {"n": n, "t": round(sc.time, 9), "step": sc.step, "reason": reason, "id": ids.astype(np.int64),
-                "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(), "spin": sc.omega[ids].copy(),
-                "z": z[ids].astype(np.int64), "E": e[ids].copy(), "inside": inside}
+        return {"n": n, "t": round(sc.time, 9), "step": sc.step, "id": ids.astype(np.int64),
+                "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(),
+                "z": z[ids].astype(np.int64), "E": e[ids].copy()}
+
+    def _snapshot(self, n: int, reason: str) -> dict[str, Any]:
+        """A stored state: ``_state`` with the spins and the inside flags, at the last measurement."""
+        snap = self._state(n, *self._last_fields)
+        snap["reason"] = reason
+        snap["spin"] = self.scene.omega[snap["id"]].copy()
+        snap["inside"] = self.fence.inside(snap["position"])
+        return snap
 
     def _keep_snapshot(self, snap: dict[str, Any]) -> None:
         self.snapshots_kept.append(snap)
