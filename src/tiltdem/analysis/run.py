@@ -182,21 +182,23 @@ class Run:
             have = self.snapshot_numbers
             show = ", ".join(map(str, have[:12])) + (" ..." if len(have) > 12 else "")
             raise KeyError(f"no snapshot at n = {n} in {self.folder} (stored: {show or 'none'})")
-        s = g[key]
+        return self._read_state(g[key], "snapshot")
+
+    def _read_state(self, group, kind: str) -> State:
+        """A stored snapshot or frame group as a State; RunFileError if it is damaged."""
         try:
-            return State(int(s.attrs["n"]), float(s.attrs["t"]), int(s.attrs["step"]), "snapshot", s["id"][()],
-                         s["position"][()], s["velocity"][()], s["z"][()], s["E"][()], s["inside"][()])
+            return State(int(group.attrs["n"]), float(group.attrs["t"]), int(group.attrs["step"]), kind,
+                         group["id"][()], group["position"][()], group["velocity"][()], group["z"][()],
+                         group["E"][()], group["inside"][()] if kind == "snapshot" else None)
         except (OSError, KeyError) as exc:
-            raise RunFileError(f"{self.h5_path}: snapshot {key} is damaged ({exc})") from None
+            raise RunFileError(f"{self.h5_path}: {kind} {group.name} is damaged ({exc})") from None
 
     @property
     def frame_count(self) -> int:
         return len(self._h5["frames"]) if "frames" in self._h5 else 0
 
     def frame(self, k: int) -> State:
-        s = self._h5["frames"][f"f_{k:06d}"]
-        return State(int(s.attrs["n"]), float(s.attrs["t"]), int(s.attrs["step"]), "frame", s["id"][()],
-                     s["position"][()], s["velocity"][()], s["z"][()], s["E"][()])
+        return self._read_state(self._h5["frames"][f"f_{k:06d}"], "frame")
 
     def frames(self) -> list[State]:
         """The frames kept up to the avalanche (every ``frame_interval``), in time order."""
