@@ -28,6 +28,14 @@ class Stop(Exception):
     pass
 
 
+def crash_in_interval(n: int, after: float):
+    """A progress callback that raises Stop during the interval of extraction n, once t > after [s]."""
+    def crash(info):
+        if info["n"] == n and info["stage"] == "extract" and info["t"] > after:
+            raise Stop()
+    return crash
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref")
@@ -60,12 +68,8 @@ def test_resume_after_a_crash_mid_interval_is_bit_identical(reference, tmp_path)
     assert not (ref_folder / "checkpoint.npz").exists()  # a finished run keeps no checkpoint
     out = tmp_path / "cut"
 
-    def crash(info):
-        if info["n"] == 3 and info["stage"] == "extract" and info["t"] > 3.9:
-            raise Stop()
-
     with pytest.raises(Stop):
-        Experiment(RunConfig.build(**FAST)).run(out, progress=crash)
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash_in_interval(3, 3.9))
     assert json.loads((out / "summary.json").read_text())["status"] == "failed"
     _, meta, _, _ = read_checkpoint(out)
     assert meta["n"] == 2
@@ -104,12 +108,8 @@ def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
     assert "completed run" in capsys.readouterr().err
     out = tmp_path / "cut"
 
-    def crash(info):
-        if info["n"] == 2 and info["t"] > 3.0:
-            raise Stop()
-
     with pytest.raises(Stop):
-        Experiment(RunConfig.build(**FAST)).run(out, progress=crash)
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash_in_interval(2, 3.0))
     assert main(["run", "--resume", str(out), "--theta", "25", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "another config" in err and "theta" in err
@@ -129,12 +129,8 @@ def test_resume_survives_a_damaged_run_file(reference, tmp_path):
     ref_folder, _ = reference
     out = tmp_path / "cut"
 
-    def crash(info):
-        if info["n"] == 3 and info["t"] > 3.9:
-            raise Stop()
-
     with pytest.raises(Stop):
-        Experiment(RunConfig.build(**FAST)).run(out, progress=crash)
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash_in_interval(3, 3.9))
     (out / "run.h5").write_bytes(b"half an HDF5 file")
     Experiment.resume(out).run(out)
     assert (out / "run.h5.damaged").exists()
