@@ -129,10 +129,10 @@ def test_deep_penetration_pushes_out_through_the_nearest_face(law):
     np.testing.assert_array_equal(c.normal[0], [0.0, 0.0, 1.0])
 
 
-def test_threaded_kernels_give_the_same_bits_for_any_thread_count():
-    """The two-pass kernels (engine.parallel) sum every sphere's forces in one fixed order: 1 and 2
-    threads must agree bit for bit, through rebuilds and a removal. Against the serial kernel the
-    difference is round-off only (1e-9 d after 1500 steps of a settling pile)."""
+def test_threaded_step_gives_the_same_bits_as_the_serial_one():
+    """The threaded passes (engine.passes) sum every sphere's forces in the serial loop's order with
+    the same operations: the serial step and the threaded one on 1 and 2 threads must agree bit for
+    bit, through rebuilds, a removal and the sliding that follows it, springs and all."""
     from tiltdem.protocol.experiment import build_scene
 
     cfg = RunConfig.build(scale=1, theta=30.0)
@@ -144,7 +144,10 @@ def test_threaded_kernels_give_the_same_bits_for_any_thread_count():
         scene.run(steps=1000)
         scene.remove([5])
         scene.run(steps=500)
-        runs[name] = (scene.pos.copy(), scene.vel.copy(), scene.pair_shear[: scene.counters[L.C_NPAIRS]].copy())
-    for a, b in zip(runs["split1"], runs["split2"]):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_allclose(runs["serial"][0], runs["split1"][0], rtol=0, atol=1e-9 * cfg.diameter)
+        runs[name] = (scene.pos.copy(), scene.vel.copy(), scene.omega.copy(), scene.force.copy(),
+                      scene.pair_shear[: scene.counters[L.C_NPAIRS]].copy(), scene.floor_shear.copy(),
+                      scene.plate_shear.copy())
+        assert scene.kinetic_energy() > 1e-6  # still moving: a real test of the dynamics
+    for other in ("split1", "split2"):
+        for a, b in zip(runs["serial"], runs[other]):
+            np.testing.assert_array_equal(a, b)

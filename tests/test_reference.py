@@ -1,4 +1,4 @@
-"""The compiled force kernels against the slow NumPy reference (tests/reference.py).
+"""The compiled step's contact forces against the slow NumPy reference (tests/reference.py).
 
 Random small configurations: spheres with random overlaps, velocities and spins, existing and fresh
 contacts (random springs on both sides of the Coulomb cone, previous normals tilted from the
@@ -13,7 +13,8 @@ import pytest
 import reference
 from conftest import RADIUS
 
-from tiltdem.engine.forces import floor_forces, pair_forces, plate_forces
+from tiltdem.engine import passes
+from tiltdem.engine.forces import pair_forces
 
 
 def random_config(rng, n=7):
@@ -33,18 +34,36 @@ def random_config(rng, n=7):
     return pos, vel, omega, radius
 
 
-def threaded_pair_forces(pos, vel, omega, radius, force, torque, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft,
-                         coef, dt):
-    """The two-pass threaded kernels of engine.parallel, called as forces.pair_forces is."""
-    from tiltdem.engine.parallel import build_adjacency, gather_pair_forces, pair_forces_split
-
-    n = pos.shape[0]
+def step_forces(kernel, pos, vel, omega, radius, pi, pj, shear, normal, floor_vel, floor_shear, boxes, plate_shear,
+                plate_normal, coef, dt):
+    """The contact forces and torques [N, N m] of one step, through the engine's passes as the loop
+    calls them (``kernel``: "serial" or "threaded"); the springs are updated in place."""
+    n, n_pairs, n_boxes = pos.shape[0], pi.shape[0], len(boxes)
+    force, torque = np.zeros((n, 3)), np.zeros((n, 3))
+    pair_fn, pair_ft = np.zeros(n_pairs), np.zeros((n_pairs, 3))
     adj_start = np.zeros(n + 1, dtype=np.int64)
-    adj_k = np.zeros(2 * n_pairs, dtype=np.int64)
-    pf, pti, ptj = (np.zeros((n_pairs, 3)) for _ in range(3))
-    build_adjacency(n, pi, pj, n_pairs, adj_start, adj_k)
-    pair_forces_split(pos, vel, omega, radius, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft, coef, dt, pf, pti, ptj)
-    gather_pair_forces(n, pi, adj_start, adj_k, pf, pti, ptj, force, torque)
+    slot = np.zeros((n_pairs, 2), dtype=np.int64)
+    contrib = np.zeros((2 * n_pairs, passes.SLOT_SIZE))
+    box_lo, box_hi, box_vel = (np.array([b[q] for b in boxes]) for q in range(3))
+    cand_s = np.repeat(np.arange(n), n_boxes)  # every (sphere, plate), sphere-major
+    cand_p = np.tile(np.arange(n_boxes), n)
+    cand_start = np.zeros(n + 1, dtype=np.int64)
+    passes.build_candidate_start(n, cand_s, n * n_boxes, cand_start)
+    if kernel == "serial":
+        pair_forces(pos, vel, omega, radius, force, torque, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft, coef, dt)
+        sphere_pass = passes.sphere_pass_serial
+    else:
+        passes.build_adjacency(n, pi, pj, n_pairs, adj_start, slot)
+        passes.pair_forces_split(pos, vel, omega, radius, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft, coef, dt,
+                                 slot, contrib)
+        sphere_pass = passes.sphere_pass_threaded
+    ones = np.ones(n)
+    sphere_pass(n, kernel != "serial", adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
+                plate_shear, plate_normal, np.zeros((n, n_boxes)), np.zeros((n, n_boxes, 3)), True, 0.0, floor_vel,
+                floor_shear, np.zeros(n), np.zeros((n, 3)), pos.copy(), vel.copy(), omega.copy(), radius, ones, ones,
+                np.ones(n, dtype=np.int8), np.zeros(n, dtype=np.int8), force, torque, np.zeros(3), coef, dt, 0.0, 1e9,
+                pos.copy(), np.full(n, np.inf), np.zeros(5), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int8), 1)
+    return force, torque
 
 
 @pytest.mark.parametrize("kernel", ["serial", "threaded"])
@@ -99,26 +118,10 @@ def test_forces_match_reference(law, seed, kernel):
         pos, vel, omega, radius, pairs, pair_state, 0.0, floor_vel, floor_state, boxes, plate_state, coef, dt)
     assert len(new_pairs) >= 4 and len(new_floor) >= 2 and len(new_plates) >= 1  # the cases are exercised
 
-    force = np.zeros((n, 3))
-    torque = np.zeros((n, 3))
     pi = np.array([p[0] for p in pairs], dtype=np.int64)
     pj = np.array([p[1] for p in pairs], dtype=np.int64)
-    pair_fn = np.zeros(len(pairs))
-    pair_ft = np.zeros((len(pairs), 3))
-    pair_kernel = pair_forces if kernel == "serial" else threaded_pair_forces
-    pair_kernel(pos, vel, omega, radius, force, torque, pi, pj, len(pairs), shear, normal, pair_fn, pair_ft, coef, dt)
-    active = np.ones(n, dtype=np.int8)
-    floor_fn = np.zeros(n)
-    floor_ft = np.zeros((n, 3))
-    floor_forces(pos, vel, omega, radius, active, force, torque, 0.0, floor_vel, floor_shear, floor_fn, floor_ft,
-                 coef, dt)
-    box_lo = np.array([b[0] for b in boxes])
-    box_hi = np.array([b[1] for b in boxes])
-    box_vel = np.array([b[2] for b in boxes])
-    cand_s = np.repeat(np.arange(n), n_boxes)
-    cand_p = np.tile(np.arange(n_boxes), n)
-    plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel, cand_s, cand_p, n * n_boxes,
-                 plate_shear, plate_normal, np.zeros((n, n_boxes)), np.zeros((n, n_boxes, 3)), coef, dt)
+    force, torque = step_forces(kernel, pos, vel, omega, radius, pi, pj, shear, normal, floor_vel, floor_shear, boxes,
+                                plate_shear, plate_normal, coef, dt)
 
     scale_f = np.abs(F_ref).max()
     scale_t = np.abs(T_ref).max()

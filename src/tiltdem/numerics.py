@@ -8,4 +8,62 @@
   (last bits), which is why bit-equality is promised per machine, not across machines.
 """
 
+import hashlib
+import os
+import types
+from pathlib import Path
+
+import numba
+from numba import njit
+
 KERNEL = dict(cache=True, error_model="numpy", fastmath={"contract"})
+
+
+def drop_stale_kernel_caches(package: Path = Path(__file__).resolve().parent) -> bool:
+    """Delete the package's Numba cache files if any of its sources changed since they were written.
+
+    Numba checks only the file of each cached function, not the files of the functions it calls
+    (a kernel in loop.py keeps running an old copy of a kernel edited in passes.py). A stamp of
+    all sources in ``__pycache__/kernels.stamp`` catches that. Returns True if caches were dropped.
+    A read-only installation is left alone (its sources do not change)."""
+    digest = hashlib.sha1()
+    for path in sorted(package.rglob("*.py")):
+        digest.update(str(path.relative_to(package)).encode())
+        digest.update(path.read_bytes())
+    stamp = package / "__pycache__" / "kernels.stamp"
+    try:
+        if stamp.is_file() and stamp.read_text() == digest.hexdigest():
+            return False
+        for cached in (*package.rglob("__pycache__/*.nbi"), *package.rglob("__pycache__/*.nbc")):
+            cached.unlink(missing_ok=True)
+        stamp.parent.mkdir(exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:
+        return False
+    return True
+
+
+drop_stale_kernel_caches()
+
+# Threading layer for the threaded step (``threads`` > 1): GNU OpenMP first. Measured here, 2 threads
+# on 2 cores: the pair pass takes 0.53x the 1-thread time with OpenMP but 0.90x with TBB (whose
+# workers do not keep up with a few hundred microseconds of work per region) and 0.9x with Numba's
+# own workqueue. An explicit NUMBA_THREADING_LAYER or NUMBA_THREADING_LAYER_PRIORITY wins.
+_layer_set_by_user = any(k in os.environ for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"))
+if not _layer_set_by_user:
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+
+def serial_and_threaded(fn):
+    """Two Numba builds of one plain-Python kernel whose main loop is a ``prange``: a serial one
+    (``prange`` runs as ``range``; no threading layer is started, so a later ``fork`` is safe) and a
+    threaded one. Numba's cache tells functions apart by qualified name, not by compile flags, so
+    each build gets its own (``<name>_serial``, ``<name>_threaded``)."""
+    builds = []
+    for suffix, flags in (("_serial", KERNEL), ("_threaded", dict(KERNEL, parallel=True))):
+        copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
+        copy.__qualname__ = fn.__qualname__ + suffix
+        copy.__doc__ = fn.__doc__
+        copy.__module__ = fn.__module__
+        builds.append(njit(**flags)(copy))
+    return tuple(builds)

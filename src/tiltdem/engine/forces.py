@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from ..contact.law import rotate_shear, viscoelastic_force
@@ -151,105 +150,27 @@ def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz
     return fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz
 
 
-@njit(**KERNEL)
-def floor_forces(pos, vel, omega, radius, active, force, torque, floor_z, floor_vel,
-                 floor_shear, floor_fn, floor_ft, coef, dt):
-    """Add the floor's (plane z = floor_z, moving with floor_vel) contact forces on every active sphere.
+@njit(inline="always", **KERNEL)
+def plate_geometry(x, y, z, r, lox, loy, loz, hix, hiy, hiz):
+    """A sphere (centre x, y, z, radius r) and an axis-aligned box (corners lo, hi). Scalars only.
 
-    The floor normal never turns, so the previous normal is always +z; a fresh contact's spring is
-    already zero (erased at separation), and turning a zero spring leaves it zero.
+    Returns (touching, n (3), dist): p = the centre clamped to the box (face, edge and corner contacts
+    alike), n = (x - p)/|x - p| from the box to the sphere, dist = |x - p|; the overlap is r - dist.
+    A centre inside the box (deep penetration, should not happen) leaves through the nearest face.
     """
-    kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
-    for i in range(pos.shape[0]):
-        if not active[i]:
-            continue
-        h = pos[i, 2] - floor_z
-        delta = radius[i] - h
-        if delta < 0.0:
-            floor_fn[i] = 0.0
-            for q in range(3):
-                floor_shear[i, q] = 0.0
-                floor_ft[i, q] = 0.0
-            continue
-        (floor_fn[i], floor_shear[i, 0], floor_shear[i, 1], floor_shear[i, 2], floor_ft[i, 0], floor_ft[i, 1],
-         floor_ft[i, 2], fx, fy, fz, tx, ty, tz) = wall_law(
-            0.0, 0.0, 1.0, delta, h, floor_vel[0], floor_vel[1], floor_vel[2], 0.0, 0.0, 1.0,
-            floor_shear[i, 0], floor_shear[i, 1], floor_shear[i, 2], vel[i, 0], vel[i, 1], vel[i, 2],
-            omega[i, 0], omega[i, 1], omega[i, 2], kn, kt, cn, ct, mu, dt)
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[i, 2] += fz
-        torque[i, 0] += tx
-        torque[i, 1] += ty
-        torque[i, 2] += tz
-
-
-@njit(**KERNEL)
-def plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel,
-                 cand_s, cand_p, n_cand, plate_shear, plate_normal, plate_fn, plate_ft, coef, dt):
-    """Add the contact forces of the plates (axis-aligned boxes) on the candidate spheres.
-
-    Candidates are active spheres only (every removal triggers a rebuild)."""
-    kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
-    for c in range(n_cand):
-        i = cand_s[c]
-        p = cand_p[c]
-        px = min(max(pos[i, 0], box_lo[p, 0]), box_hi[p, 0])
-        py = min(max(pos[i, 1], box_lo[p, 1]), box_hi[p, 1])
-        pz = min(max(pos[i, 2], box_lo[p, 2]), box_hi[p, 2])
-        dx = pos[i, 0] - px
-        dy = pos[i, 1] - py
-        dz = pos[i, 2] - pz
-        d2 = dx * dx + dy * dy + dz * dz
-        r = radius[i]
-        if d2 > r * r:
-            if plate_normal[i, p, 0] != 0.0 or plate_normal[i, p, 1] != 0.0 or plate_normal[i, p, 2] != 0.0:
-                plate_fn[i, p] = 0.0
-                for q in range(3):
-                    plate_shear[i, p, q] = 0.0
-                    plate_normal[i, p, q] = 0.0
-                    plate_ft[i, p, q] = 0.0
-            continue
-        if d2 > 0.0:
-            dist = math.sqrt(d2)
-            nx = dx / dist
-            ny = dy / dist
-            nz = dz / dist
-        else:
-            # centre inside the box (deep penetration, should not happen): out through the nearest face
-            best = np.inf
-            axis = 0
-            sign = 1.0
-            for k in range(3):
-                lo_gap = pos[i, k] - box_lo[p, k]
-                hi_gap = box_hi[p, k] - pos[i, k]
-                if lo_gap < best:
-                    best, axis, sign = lo_gap, k, -1.0
-                if hi_gap < best:
-                    best, axis, sign = hi_gap, k, 1.0
-            nx = sign if axis == 0 else 0.0
-            ny = sign if axis == 1 else 0.0
-            nz = sign if axis == 2 else 0.0
-            dist = -best
-        delta = r - dist
-        fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz = wall_law(
-            nx, ny, nz, delta, r - 0.5 * delta, box_vel[p, 0], box_vel[p, 1], box_vel[p, 2],
-            plate_normal[i, p, 0], plate_normal[i, p, 1], plate_normal[i, p, 2],
-            plate_shear[i, p, 0], plate_shear[i, p, 1], plate_shear[i, p, 2], vel[i, 0], vel[i, 1], vel[i, 2],
-            omega[i, 0], omega[i, 1], omega[i, 2], kn, kt, cn, ct, mu, dt)
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[i, 2] += fz
-        torque[i, 0] += tx
-        torque[i, 1] += ty
-        torque[i, 2] += tz
-        plate_fn[i, p] = fn
-        plate_shear[i, p, 0] = fsx
-        plate_shear[i, p, 1] = fsy
-        plate_shear[i, p, 2] = fsz
-        plate_normal[i, p, 0] = nx
-        plate_normal[i, p, 1] = ny
-        plate_normal[i, p, 2] = nz
-        plate_ft[i, p, 0] = ftx
-        plate_ft[i, p, 1] = fty
-        plate_ft[i, p, 2] = ftz
+    dx = x - min(max(x, lox), hix)
+    dy = y - min(max(y, loy), hiy)
+    dz = z - min(max(z, loz), hiz)
+    d2 = dx * dx + dy * dy + dz * dz
+    if d2 > r * r:
+        return False, 0.0, 0.0, 0.0, 0.0
+    if d2 > 0.0:
+        dist = math.sqrt(d2)
+        return True, dx / dist, dy / dist, dz / dist, dist
+    best, axis, sign = math.inf, 0, 1.0
+    for k, lo_gap, hi_gap in ((0, x - lox, hix - x), (1, y - loy, hiy - y), (2, z - loz, hiz - z)):
+        if lo_gap < best:
+            best, axis, sign = lo_gap, k, -1.0
+        if hi_gap < best:
+            best, axis, sign = hi_gap, k, 1.0
+    return True, (sign if axis == 0 else 0.0), (sign if axis == 1 else 0.0), (sign if axis == 2 else 0.0), -best

@@ -17,7 +17,7 @@ from numba import njit
 from ..numerics import KERNEL
 
 
-@njit(**KERNEL)
+@njit(inline="always", **KERNEL)
 def damped(a, v, lam, dt):
     """Acceleration a after Cundall damping lambda, given the velocity v (scalars)."""
     if lam == 0.0:
@@ -30,34 +30,13 @@ def damped(a, v, lam, dt):
     return a
 
 
-@njit(**KERNEL)
-def leapfrog(pos, vel, omega, force, torque, mass, inertia, active, imposed, gravity, dt, cundall,
-             vmax, pos_at_build):
-    """Advance every active sphere by one step.
-
-    Returns (bad, max_disp2): the index of the first sphere whose speed is not finite or exceeds
-    ``vmax`` [m/s] (-1 if none), and the largest squared displacement [m^2] since ``pos_at_build``.
-    """
-    vmax2 = vmax * vmax
-    bad = -1
-    max_disp2 = 0.0
-    for i in range(pos.shape[0]):
-        if not active[i]:
-            continue
-        if not imposed[i]:
-            inv_m = 1.0 / mass[i]
-            inv_i = 1.0 / inertia[i]
-            for k in range(3):
-                vel[i, k] += dt * damped(force[i, k] * inv_m + gravity[k], vel[i, k], cundall, dt)
-                omega[i, k] += dt * damped(torque[i, k] * inv_i, omega[i, k], cundall, dt)
-        v2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
-        d2 = 0.0
-        for k in range(3):
-            pos[i, k] += dt * vel[i, k]
-            dk = pos[i, k] - pos_at_build[i, k]
-            d2 += dk * dk
-        if not (v2 <= vmax2) and bad < 0:  # also catches NaN
-            bad = i
-        if d2 > max_disp2:
-            max_disp2 = d2
-    return bad, max_disp2
+@njit(inline="always", **KERNEL)
+def leapfrog_sphere(free, x, v, w, f, t, inv_m, inv_i, g, dt, lam):
+    """One component of one sphere's step (scalars): force f [N] and torque t [N m], inverse mass
+    inv_m [1/kg] and moment of inertia inv_i [1/(kg m^2)], gravity g [m/s^2]. Returns the new
+    (v, w, x). A sphere with an imposed velocity (not ``free``) keeps v and w and is only moved."""
+    if free:
+        v += dt * damped(f * inv_m + g, v, lam, dt)
+        w += dt * damped(t * inv_i, w, lam, dt)
+    x += dt * v
+    return v, w, x

@@ -1,10 +1,12 @@
 """The compiled time loop: many steps with no Python in between.
 
 One step, in YADE's order: (rebuild the neighbour lists if some sphere moved more than skin/2),
-reset forces, contact forces (pairs, floor, plates), leapfrog, move the container, remove spheres
-(an extracted sphere above its removal height, a sphere that left the removal box), record the
-trace. The loop stops early on a numerical blow-up or when the pair list needs more room; the
-counters say where it stopped, so the caller can grow the arrays and call again.
+reset forces, contact forces (pairs, then plates and floor), leapfrog, remove spheres (an extracted
+sphere above its removal height, a sphere that left the removal box), move the container, record
+the trace. The contact forces, leapfrog and removal are the two passes of ``engine.passes``
+(serial, or threaded with ``counters[C_SPLIT]``: the same bits). The loop stops early on a
+numerical blow-up or when the pair list needs more room; the counters say where it stopped, so the
+caller can grow the arrays and call again.
 
 Array layout (all owned by ``engine.scene.Scene``):
 
@@ -24,10 +26,10 @@ import numpy as np
 from numba import njit
 
 from ..numerics import KERNEL
-from .forces import floor_forces, pair_forces, plate_forces
-from .integrate import leapfrog
+from .forces import pair_forces
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
-from .parallel import build_adjacency, gather_pair_forces, pair_forces_split
+from .passes import build_adjacency, build_candidate_start, pair_forces_split, sphere_pass_serial, sphere_pass_threaded
+from .removal import EXTRACTED, KEPT, MIGRATED, REMOVED_BY_USER  # noqa: F401 (re-exported)
 
 # counters
 C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR, C_SPLIT = range(11)
@@ -37,8 +39,6 @@ F_DT, F_SKIN, F_CUNDALL, F_VMAX = range(4)
 N_FPARAMS = 4
 # status codes
 OK, UNSTABLE, PAIRS_FULL = 0, 1, 2
-# removal reasons
-KEPT, EXTRACTED, MIGRATED, REMOVED_BY_USER = 0, 1, 2, 3
 
 
 @njit(**KERNEL)
@@ -62,31 +62,6 @@ def kinetic_energy(vel, omega, mass, inertia, active):
             e += 0.5 * mass[i] * (vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
             e += 0.5 * inertia[i] * (omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2)
     return e
-
-
-@njit(**KERNEL)
-def remove_spheres(pos, active, imposed, remove_above, kill_box, removed_step, removed_reason, step):
-    """Remove spheres above their removal height (extracted) or outside the removal box (migrated).
-
-    Returns True if any sphere was removed (the neighbour lists must then be rebuilt).
-    """
-    use_box = kill_box[4] != 0.0
-    removed = False
-    for i in range(pos.shape[0]):
-        if not active[i]:
-            continue
-        if pos[i, 2] > remove_above[i]:
-            active[i] = 0
-            removed_step[i] = step
-            removed_reason[i] = EXTRACTED
-            removed = True
-        elif use_box and not imposed[i] and (pos[i, 0] < kill_box[0] or pos[i, 0] > kill_box[1]
-                                              or pos[i, 1] < kill_box[2] or pos[i, 1] > kill_box[3]):
-            active[i] = 0
-            removed_step[i] = step
-            removed_reason[i] = MIGRATED
-            removed = True
-    return removed
 
 
 @njit(**KERNEL)
@@ -125,11 +100,11 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
               tmp_i, tmp_j, tmp_shear, tmp_normal,
               floor_z, floor_shear, floor_fn, floor_ft,
               box_lo, box_hi, box_moves, box_disp, plate_shear, plate_normal, plate_fn, plate_ft,
-              cand_s, cand_p, trace, adj_start, adj_k, pf, pti, ptj):
+              cand_s, cand_p, trace, adj_start, slot, cand_start, contrib):
     """Advance the scene by ``n_steps`` steps. Returns the number of steps done.
 
-    With ``counters[C_SPLIT]`` set, sphere-sphere forces use the threaded two-pass kernels of
-    ``engine.parallel`` (the same bits for any number of threads) instead of ``forces.pair_forces``."""
+    With ``counters[C_SPLIT]`` set, the passes run threaded (``engine.passes``: the same bits as the
+    serial step, for any number of threads)."""
     dt = fparams[F_DT]
     skin = fparams[F_SKIN]
     cundall = fparams[F_CUNDALL]
@@ -142,8 +117,11 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
     half_skin2 = (0.5 * skin) ** 2
     counters[C_STATUS] = OK
     split = counters[C_SPLIT] != 0
-    if split:  # the lists may have been rebuilt outside the loop (Scene.refresh_neighbours)
-        build_adjacency(n, pair_i, pair_j, counters[C_NPAIRS], adj_start, adj_k)
+    has_floor = counters[C_HAS_FLOOR] != 0
+    # the lists may have been rebuilt outside the loop (Scene.refresh_neighbours)
+    build_candidate_start(n, cand_s, counters[C_NCAND], cand_start)
+    if split:
+        build_adjacency(n, pair_i, pair_j, counters[C_NPAIRS], adj_start, slot)
     for s in range(n_steps):
         step = counters[C_STEP]
         t = step * dt
@@ -158,34 +136,37 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
             for p in range(n_boxes):
                 for q in range(3):
                     box_disp[p, q] = 0.0
+            build_candidate_start(n, cand_s, counters[C_NCAND], cand_start)
             if split:
-                build_adjacency(n, pair_i, pair_j, counters[C_NPAIRS], adj_start, adj_k)
+                build_adjacency(n, pair_i, pair_j, counters[C_NPAIRS], adj_start, slot)
         container_velocity(t, motion, vc)
         for q in range(3):
             floor_vel[q] = vc[q] if motion[6] != 0.0 else 0.0
         for p in range(n_boxes):
             for q in range(3):
                 box_vel[p, q] = vc[q] if box_moves[p] else 0.0
-        for i in range(n):  # force resetter
-            for q in range(3):
-                force[i, q] = 0.0
-                torque[i, q] = 0.0
-        if split:
-            pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal,
-                              pair_fn, pair_ft, coef, dt, pf, pti, ptj)
-            gather_pair_forces(n, pair_i, adj_start, adj_k, pf, pti, ptj, force, torque)
-        else:
+        if not split:  # serial: the pairs add straight into force, torque
+            for i in range(n):
+                for q in range(3):
+                    force[i, q] = 0.0
+                    torque[i, q] = 0.0
             pair_forces(pos, vel, omega, radius, force, torque,
                         pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
-        if n_boxes > 0:
-            plate_forces(pos, vel, omega, radius, force, torque, box_lo, box_hi, box_vel,
-                         cand_s, cand_p, counters[C_NCAND], plate_shear, plate_normal, plate_fn, plate_ft, coef, dt)
-        if counters[C_HAS_FLOOR] != 0:
-            floor_forces(pos, vel, omega, radius, active, force, torque, floor_z[0], floor_vel,
-                         floor_shear, floor_fn, floor_ft, coef, dt)
-        bad, max_disp2 = leapfrog(pos, vel, omega, force, torque, mass, inertia, active, imposed, gravity, dt,
-                                  cundall, vmax, pos_at_build)
-        removed = remove_spheres(pos, active, imposed, remove_above, kill_box, removed_step, removed_reason, step + 1)
+            bad, max_disp2, removed = sphere_pass_serial(
+                n, False, adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
+                plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z[0], floor_vel,
+                floor_shear, floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
+                gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step, removed_reason,
+                step + 1)
+        else:  # threaded: pairs into their spheres' slots, then every sphere sums its own
+            pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal,
+                              pair_fn, pair_ft, coef, dt, slot, contrib)
+            bad, max_disp2, removed = sphere_pass_threaded(
+                n, True, adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
+                plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z[0], floor_vel,
+                floor_shear, floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
+                gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step, removed_reason,
+                step + 1)
         if bad >= 0:
             counters[C_STATUS] = UNSTABLE
             counters[C_BAD] = bad

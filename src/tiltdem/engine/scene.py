@@ -24,6 +24,7 @@ from ..contact.parameters import ContactLaw
 from ..errors import NumericalInstability
 from . import loop as L
 from .neighbors import default_skin
+from .passes import SLOT_SIZE
 
 
 @dataclass(frozen=True)
@@ -54,8 +55,8 @@ class Scene:
     Verlet lists (default 0.2 R of the first spheres added); cundall: YADE's global damping lambda
     (0 = off); vmax [m/s]: a sphere faster than this stops the run as unstable; trace_every: record
     (t, kinetic energy, active count) every so many steps (0 = off); threads: Numba threads for the
-    sphere-sphere forces (> 1 selects the threaded kernels of ``engine.parallel``; ``split_kernels``
-    forces the choice).
+    step (> 1 selects the threaded passes of ``engine.passes``, which give the same bits;
+    ``split_kernels`` forces the choice).
     """
 
     def __init__(self, dt: float, gravity: Sequence[float], contact: ContactLaw, skin: float | None = None,
@@ -66,8 +67,7 @@ class Scene:
         self.threads = int(threads)
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
-        # the threaded kernels (engine.parallel) for threads > 1; on request also with one thread,
-        # which gives the same bits as any number of threads
+        # the threaded passes (engine.passes) for threads > 1; on request also with one thread
         self.counters[L.C_SPLIT] = int(self.threads > 1 if split_kernels is None else split_kernels)
         self.counters[L.C_REBUILD] = 1
         self.counters[L.C_TRACE_EVERY] = trace_every
@@ -106,6 +106,7 @@ class Scene:
         self.force = np.zeros((n, 3))
         self.torque = np.zeros((n, 3))
         self.adj_start = np.zeros(n + 1, dtype=np.int64)
+        self.cand_start = np.zeros(n + 1, dtype=np.int64)
         self.pos_at_build = np.zeros((n, 3))
         self.floor_shear = np.zeros((n, 3))
         self.floor_fn = np.zeros(n)
@@ -134,10 +135,8 @@ class Scene:
         self.tmp_j = np.zeros(capacity, dtype=np.int64)
         self.tmp_shear = np.zeros((capacity, 3))
         self.tmp_normal = np.zeros((capacity, 3))
-        self.adj_k = np.zeros(2 * capacity, dtype=np.int64)
-        self.pf = np.zeros((capacity, 3))
-        self.pti = np.zeros((capacity, 3))
-        self.ptj = np.zeros((capacity, 3))
+        self.slot = np.zeros((capacity, 2), dtype=np.int64)
+        self.contrib = np.zeros((2 * capacity, SLOT_SIZE))
 
     def _grow_pairs(self, needed: int) -> None:
         old = (self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft)
@@ -321,8 +320,8 @@ class Scene:
             self.tmp_i, self.tmp_j, self.tmp_shear, self.tmp_normal,
             self.floor_z, self.floor_shear, self.floor_fn, self.floor_ft,
             self.box_lo, self.box_hi, self.box_moves, self.box_disp, self.plate_shear, self.plate_normal,
-            self.plate_fn, self.plate_ft, self.cand_s, self.cand_p, self.trace, self.adj_start, self.adj_k,
-            self.pf, self.pti, self.ptj)
+            self.plate_fn, self.plate_ft, self.cand_s, self.cand_p, self.trace, self.adj_start, self.slot,
+            self.cand_start, self.contrib)
 
     # ------------------------------------------------------------------ exact restarts
     def state(self) -> dict[str, np.ndarray]:
@@ -342,7 +341,7 @@ class Scene:
             old, new = getattr(self, name), np.asarray(state[name])
             if new.dtype != old.dtype or (new.ndim != old.ndim):
                 raise ValueError(f"scene state array {name!r} has dtype {new.dtype}/{new.ndim}-d, expected {old.dtype}")
-            capacity_sized = name in ("trace", "adj_k", "pf", "pti", "ptj") or name.startswith(("pair_", "tmp_"))
+            capacity_sized = name in ("trace", "slot", "contrib") or name.startswith(("pair_", "tmp_"))
             if not capacity_sized and new.shape != old.shape:
                 raise ValueError(f"scene state array {name!r} has shape {new.shape}, expected {old.shape}")
             setattr(self, name, new.copy())

@@ -1,0 +1,248 @@
+"""The two passes of a time step. Each is a loop whose iterations write disjoint memory, so that it
+can run on threads and still give the same bits as on one.
+
+1. Pair pass, over the pairs of the Verlet list. Serial: ``forces.pair_forces`` adds every pair
+   straight into force and torque. Threaded: ``pair_forces_split`` writes each pair's share to a
+   slot of each of its two spheres (``slot[k]``, from ``build_adjacency``): force (3), lever arm a
+   and n x F (3), so that the torque is a (n x F) as in the serial loop.
+2. Sphere pass (``sphere_pass_serial``/``sphere_pass_threaded``, over the spheres): a threaded
+   step first sums each sphere's slots in ascending pair order (the serial loop's order); then
+   every sphere gets its plates in ascending order (``cand_start``, from ``build_candidate_start``)
+   and the floor, the leapfrog (``integrate.leapfrog_sphere``) and the removal check
+   (``removal.removal_reason``).
+
+Every sphere's sums are taken in the same order with the same operations (even the same fused
+multiply-adds) on either path, so a run gives the same bits for any ``threads`` (tested). The
+reductions (largest displacement, first unstable sphere, any removal) are a max, a min and a
+count, which do not depend on the order. Only the kinetic-energy trace, a float sum, stays serial.
+
+The sphere pass is one source built twice (``numerics.serial_and_threaded``): the serial build
+starts no threading layer (``threads = 1``, the default), the threaded one runs on Numba's threads.
+The threaded pair pass costs about 15 % more than the serial one on one thread (the slots), which
+is why the serial step keeps ``forces.pair_forces``.
+"""
+
+from __future__ import annotations
+
+from numba import njit, prange
+
+from ..numerics import KERNEL, serial_and_threaded
+from .forces import CN, CT, KN, KT, MU, plate_geometry, sphere_pair_law, wall_law
+from .integrate import leapfrog_sphere
+from .removal import KEPT, removal_reason
+
+PARALLEL = dict(KERNEL, parallel=True)
+
+# slot layout: force on the sphere (3), lever arm a, n x F (3); torque = a (n x F)
+S_F, S_A, S_C = 0, 3, 4
+SLOT_SIZE = 7
+
+
+@njit(**KERNEL)
+def build_adjacency(n, pair_i, pair_j, n_pairs, adj_start, slot):
+    """Sphere s's slots are adj_start[s]:adj_start[s+1], in ascending pair order; pair k writes to
+    slot[k, 0] (its sphere i) and slot[k, 1] (its sphere j)."""
+    for s in range(n + 1):
+        adj_start[s] = 0
+    for k in range(n_pairs):
+        adj_start[pair_i[k] + 1] += 1
+        adj_start[pair_j[k] + 1] += 1
+    for s in range(n):
+        adj_start[s + 1] += adj_start[s]
+    fill = adj_start[:n].copy()
+    for k in range(n_pairs):
+        i = pair_i[k]
+        j = pair_j[k]
+        slot[k, 0] = fill[i]
+        fill[i] += 1
+        slot[k, 1] = fill[j]
+        fill[j] += 1
+
+
+@njit(**KERNEL)
+def build_candidate_start(n, cand_s, n_cand, cand_start):
+    """Sphere s's plate candidates are cand_start[s]:cand_start[s+1] (the list is sphere-major)."""
+    for s in range(n + 1):
+        cand_start[s] = 0
+    for c in range(n_cand):
+        cand_start[cand_s[c] + 1] += 1
+    for s in range(n):
+        cand_start[s + 1] += cand_start[s]
+
+
+@njit(**PARALLEL)
+def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft,
+               coef, dt, slot, contrib):
+    """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
+    into a slot of each of its spheres."""
+    kn = coef[0, KN]
+    kt = coef[0, KT]
+    cn = coef[0, CN]
+    ct = coef[0, CT]
+    mu = coef[0, MU]
+    for k in prange(n_pairs):
+        i = pair_i[k]
+        j = pair_j[k]
+        si = slot[k, 0]
+        sj = slot[k, 1]
+        dx = pos[j, 0] - pos[i, 0]
+        dy = pos[j, 1] - pos[i, 1]
+        dz = pos[j, 2] - pos[i, 2]
+        rsum = radius[i] + radius[j]
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 > rsum * rsum:
+            if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
+                for q in range(3):
+                    pair_shear[k, q] = 0.0
+                    pair_normal[k, q] = 0.0
+                    pair_ft[k, q] = 0.0
+                pair_fn[k] = 0.0
+            for q in range(SLOT_SIZE):  # adding +0.0 leaves every sum as it is
+                contrib[si, q] = 0.0
+                contrib[sj, q] = 0.0
+            continue
+        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz = sphere_pair_law(
+            dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
+            omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+            pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
+            kn, kt, cn, ct, mu, dt)
+        pair_shear[k, 0] = fsx
+        pair_shear[k, 1] = fsy
+        pair_shear[k, 2] = fsz
+        pair_normal[k, 0] = nx
+        pair_normal[k, 1] = ny
+        pair_normal[k, 2] = nz
+        pair_fn[k] = fn
+        pair_ft[k, 0] = ftx
+        pair_ft[k, 1] = fty
+        pair_ft[k, 2] = ftz
+        fx = fn * nx + ftx
+        fy = fn * ny + fty
+        fz = fn * nz + ftz
+        cx = ny * fz - nz * fy
+        cy = nz * fx - nx * fz
+        cz = nx * fy - ny * fx
+        # the force on j is F, on i -F; the torques: T_i = -a1 (n x F), T_j = a2 (n x F)
+        contrib[sj, S_F] = fx
+        contrib[sj, S_F + 1] = fy
+        contrib[sj, S_F + 2] = fz
+        contrib[sj, S_A] = a2
+        contrib[si, S_F] = -fx
+        contrib[si, S_F + 1] = -fy
+        contrib[si, S_F + 2] = -fz
+        contrib[si, S_A] = -a1
+        contrib[si, S_C] = contrib[sj, S_C] = cx
+        contrib[si, S_C + 1] = contrib[sj, S_C + 1] = cy
+        contrib[si, S_C + 2] = contrib[sj, S_C + 2] = cz
+
+
+def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
+                 plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z, floor_vel, floor_shear,
+                 floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
+                 gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step,
+                 removed_reason, step1):
+    """Every sphere: its forces (pair slots if ``gather``, else force/torque already hold the pairs'
+    sums; then plates, floor), the leapfrog and the removal check.
+
+    Returns (bad, max_disp2, removed): the first sphere whose speed is not finite or above ``vmax``
+    [m/s] (-1 if none), the largest squared displacement [m^2] since ``pos_at_build``, and whether a
+    sphere was removed (recorded with step number ``step1``)."""
+    kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
+    vmax2 = vmax * vmax
+    use_box = kill_box[4] != 0.0
+    xmin, xmax, ymin, ymax = kill_box[0], kill_box[1], kill_box[2], kill_box[3]
+    first_bad = n
+    max_disp2 = 0.0
+    n_removed = 0
+    for s in prange(n):
+        if gather:
+            for q in range(3):
+                force[s, q] = 0.0
+                torque[s, q] = 0.0
+        if not active[s]:
+            continue
+        if gather:
+            for a in range(adj_start[s], adj_start[s + 1]):
+                for q in range(3):
+                    force[s, q] += contrib[a, S_F + q]
+                for q in range(3):
+                    torque[s, q] += contrib[a, S_A] * contrib[a, S_C + q]
+        for c in range(cand_start[s], cand_start[s + 1]):  # plates (boxes): body 1, the sphere body 2
+            p = cand_p[c]
+            touching, nx, ny, nz, dist = plate_geometry(pos[s, 0], pos[s, 1], pos[s, 2], radius[s], box_lo[p, 0],
+                                                        box_lo[p, 1], box_lo[p, 2], box_hi[p, 0], box_hi[p, 1], box_hi[p, 2])
+            if not touching:  # the interaction, if there was one, is erased
+                if plate_normal[s, p, 0] != 0.0 or plate_normal[s, p, 1] != 0.0 or plate_normal[s, p, 2] != 0.0:
+                    plate_fn[s, p] = 0.0
+                    for q in range(3):
+                        plate_shear[s, p, q] = 0.0
+                        plate_normal[s, p, q] = 0.0
+                        plate_ft[s, p, q] = 0.0
+                continue
+            delta = radius[s] - dist
+            fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz = wall_law(
+                nx, ny, nz, delta, radius[s] - 0.5 * delta, box_vel[p, 0], box_vel[p, 1], box_vel[p, 2],
+                plate_normal[s, p, 0], plate_normal[s, p, 1], plate_normal[s, p, 2],
+                plate_shear[s, p, 0], plate_shear[s, p, 1], plate_shear[s, p, 2], vel[s, 0], vel[s, 1], vel[s, 2],
+                omega[s, 0], omega[s, 1], omega[s, 2], kn, kt, cn, ct, mu, dt)
+            force[s, 0] += fx
+            force[s, 1] += fy
+            force[s, 2] += fz
+            torque[s, 0] += tx
+            torque[s, 1] += ty
+            torque[s, 2] += tz
+            plate_fn[s, p] = fn
+            plate_shear[s, p, 0] = fsx
+            plate_shear[s, p, 1] = fsy
+            plate_shear[s, p, 2] = fsz
+            plate_normal[s, p, 0] = nx
+            plate_normal[s, p, 1] = ny
+            plate_normal[s, p, 2] = nz
+            plate_ft[s, p, 0] = ftx
+            plate_ft[s, p, 1] = fty
+            plate_ft[s, p, 2] = ftz
+        if has_floor:  # the plane z = floor_z with normal +z, which never turns (previous normal = +z)
+            h = pos[s, 2] - floor_z
+            delta = radius[s] - h
+            if delta < 0.0:  # not touching: the spring is erased
+                floor_fn[s] = 0.0
+                for q in range(3):
+                    floor_shear[s, q] = 0.0
+                    floor_ft[s, q] = 0.0
+            else:
+                (floor_fn[s], floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], floor_ft[s, 0], floor_ft[s, 1],
+                 floor_ft[s, 2], fx, fy, fz, tx, ty, tz) = wall_law(
+                    0.0, 0.0, 1.0, delta, h, floor_vel[0], floor_vel[1], floor_vel[2], 0.0, 0.0, 1.0,
+                    floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], vel[s, 0], vel[s, 1], vel[s, 2],
+                    omega[s, 0], omega[s, 1], omega[s, 2], kn, kt, cn, ct, mu, dt)
+                force[s, 0] += fx
+                force[s, 1] += fy
+                force[s, 2] += fz
+                torque[s, 0] += tx
+                torque[s, 1] += ty
+                torque[s, 2] += tz
+        free = imposed[s] == 0
+        inv_m = 1.0 / mass[s]
+        inv_i = 1.0 / inertia[s]
+        for q in range(3):
+            vel[s, q], omega[s, q], pos[s, q] = leapfrog_sphere(
+                free, pos[s, q], vel[s, q], omega[s, q], force[s, q], torque[s, q], inv_m, inv_i, gravity[q], dt, cundall)
+        v2 = vel[s, 0] * vel[s, 0] + vel[s, 1] * vel[s, 1] + vel[s, 2] * vel[s, 2]
+        d2 = 0.0
+        for q in range(3):
+            dq = pos[s, q] - pos_at_build[s, q]
+            d2 += dq * dq
+        if not (v2 <= vmax2):  # also catches NaN
+            first_bad = min(first_bad, s)
+        max_disp2 = max(max_disp2, d2)
+        reason = removal_reason(pos[s, 0], pos[s, 1], pos[s, 2], remove_above[s], imposed[s] != 0, use_box,
+                                xmin, xmax, ymin, ymax)
+        if reason != KEPT:
+            active[s] = 0
+            removed_step[s] = step1
+            removed_reason[s] = reason
+            n_removed += 1
+    return (first_bad if first_bad < n else -1), max_disp2, n_removed > 0
+
+
+sphere_pass_serial, sphere_pass_threaded = serial_and_threaded(_sphere_pass)
