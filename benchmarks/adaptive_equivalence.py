@@ -110,6 +110,9 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", nargs="+", default=["1:30", "2:10"],
                     help="scale:count (seeds 1..count) or scale:first-last (default 1:30 2:10)")
     ap.add_argument("--merge", nargs="*", default=[], help="other .jsonl result files to include in the report")
+    ap.add_argument("--reuse-fixed", nargs="*", default=[],
+                    help="earlier .jsonl results whose fixed-interval runs are reused (the fixed protocol does not "
+                         "read the rest_* criteria, so a study of another criterion needs only new adaptive runs)")
     ap.add_argument("--theta", type=float, default=20.0)
     ap.add_argument("--set", nargs="*", default=[], help="extra RunConfig fields, name=value (e.g. rest_min_time=0.3)")
     ap.add_argument("--out", default="benchmarks/results/adaptive_equivalence.json")
@@ -124,6 +127,9 @@ def main(argv=None) -> int:
     rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
     for other in args.merge:
         rows += [json.loads(line) for line in Path(other).read_text().splitlines()]
+    for other in args.reuse_fixed:
+        rows += [r for r in map(json.loads, Path(other).read_text().splitlines())
+                 if r["protocol"] == "fixed" and r["theta"] == args.theta]
     done = {(r["scale"], r["seed"], r["protocol"]) for r in rows}
     plan = []
     for item in args.runs:  # "scale:count" (seeds 1..count) or "scale:first-last"

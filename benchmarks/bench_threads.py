@@ -1,5 +1,5 @@
-"""Threads within one run: particle-steps per second of the settled monolayer with the serial kernel,
-and the threaded kernels on 1 and 2 threads, measured in alternating rounds.
+"""Threads within one run: particle-steps per second of the settled monolayer with the serial step,
+and the threaded step (engine/passes.py, the same bits) on 1 and 2 threads, in alternating rounds.
 
     python benchmarks/bench_threads.py [--scales 3 5] [--steps 4000] [--repeat 3]
 

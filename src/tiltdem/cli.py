@@ -30,7 +30,7 @@ RUN_FLAGS = {
                         "(at most the config's interval, 3 s by default)"),
     "max_extractions": (int, "stop after this many extractions"),
     "dt": (float, "time step [s]"),
-    "threads": (int, "Numba threads for the contact forces (default 1; > 1 uses the threaded kernels)"),
+    "threads": (int, "Numba threads for the time step (default 1; 2 is 1.4-1.6x faster from ~800 spheres; same results)"),
 }
 
 

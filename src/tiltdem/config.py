@@ -54,7 +54,8 @@ class RunConfig(BaseModel):
     dt: float = Field(4.0e-5, gt=0.0, description="time step [s]; at most 0.2 pi / omega_max")
     skin: float = Field(0.1, gt=0.0, le=2.0, description="Verlet skin of the neighbour lists [d]")
     vmax: float = Field(50.0, gt=0.0, description="speed above which the run stops as unstable [m/s]")
-    threads: int = Field(1, ge=1, le=256, description="Numba threads for the contact forces (> 1: threaded kernels) [-]")
+    threads: int = Field(1, ge=1, le=256,
+                         description="Numba threads for the time step (> 1: the threaded passes; the same bits) [-]")
 
     # --- protocol
     settle_time: float = Field(1.0, ge=0.0, le=1e4, description="settling under gravity [s]")
