@@ -151,3 +151,18 @@ def test_threaded_step_gives_the_same_bits_as_the_serial_one():
     for other in ("split1", "split2"):
         for a, b in zip(runs["serial"], runs[other]):
             np.testing.assert_array_equal(a, b)
+
+
+def test_threaded_step_names_the_same_unstable_sphere():
+    """The first unstable sphere is a min-reduction over the threads: the same sphere as serially."""
+    from tiltdem.errors import NumericalInstability
+    from tiltdem.protocol.experiment import build_scene
+
+    for threads, split in ((1, False), (2, True)):
+        scene, _ = build_scene(RunConfig.build(scale=1))
+        scene.threads = threads
+        scene.counters[L.C_SPLIT] = int(split)
+        scene.vel[40:80, 0] = 60.0  # above vmax = 50 m/s
+        with pytest.raises(NumericalInstability) as err:
+            scene.run(steps=5)
+        assert (err.value.sphere, err.value.step) == (40, 1)
