@@ -151,8 +151,12 @@ def main(argv=None) -> int:
     report = summarise(rows)
     print(report)
     out.write_text(json.dumps({"theta": args.theta, "extra": extra, "runs": rows}, indent=1))
+    reused = ""
+    if args.reuse_fixed:
+        reused = (f"\nFixed-interval runs reused from {', '.join(args.reuse_fixed)}: measured in another sitting, so "
+                  "their wall times saw another machine load; compare simulated times.\n")
     out.with_suffix(".md").write_text(f"# Adaptive vs fixed interval, theta = {args.theta:g} deg, extra = {extra}\n"
-                                      + report + "\n")
+                                      + reused + report + "\n")
     return 0
 
 

@@ -143,10 +143,11 @@ def test_adaptive_interval(tmp_path):
     result = exp.run(tmp_path / "a")
     t = np.array([r["t"] for r in result.rows])
     gaps = np.diff(t)
-    # every interval lies between the minimum and the cap; on a pile at rest it ends at once after
-    # rest_min_time (the criteria held over the window before that)
+    # every interval lies between the minimum and the cap; on a pile at rest from the first check it
+    # ends as early as it can: after rest_min_time, and after the window counted from that check
+    earliest = max(cfg.rest_min_time, cfg.rest_check_every + cfg.rest_window)
     assert np.all(gaps >= cfg.rest_min_time - 1e-9) and np.all(gaps <= cfg.interval + 1e-9)
-    assert np.sum(np.isclose(gaps, cfg.rest_min_time)) >= len(gaps) // 2
+    assert np.sum(np.isclose(gaps, earliest)) >= len(gaps) // 2
     assert result.summary["protocol"] == "adaptive" and result.summary["regime"] == "triggered"
     # the same stages before the first extraction: the same pile as the fixed protocol's
     fixed = Experiment(RunConfig.build(**{**FAST, "interval": 3.0, "checkpoint_every": 0, "max_extractions": 0}))

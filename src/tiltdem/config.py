@@ -65,7 +65,7 @@ class RunConfig(BaseModel):
     rest_time: float = Field(1.0, ge=0.0, le=1e4, description="rest after the shake [s]")
     interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions (the cap when adaptive) [s]")
     adaptive_interval: bool = Field(False, description="extract as soon as the pile is at rest (rest_* criteria) [-]")
-    rest_min_time: float = Field(0.5, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]")
+    rest_min_time: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]")
     rest_window: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: the rest criteria must hold this long [s]")
     rest_speed: float = Field(1e-3, gt=0.0, le=10.0, description="adaptive: fastest free sphere slower than this [m/s]")
     rest_kinetic_energy: float = Field(1e-10, gt=0.0, le=1.0,
