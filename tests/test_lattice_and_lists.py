@@ -166,3 +166,26 @@ def test_threaded_step_names_the_same_unstable_sphere():
         with pytest.raises(NumericalInstability) as err:
             scene.run(steps=5)
         assert (err.value.sphere, err.value.step) == (40, 1)
+
+
+def test_state_leaves_out_the_scratch_and_resizes_it_on_load():
+    """Checkpoints hold the scene, not the passes' scratch (rebuilt by the loop); a loaded state with
+    a larger pair capacity gets scratch of that capacity and continues bit for bit, threaded too."""
+    from tiltdem.protocol.experiment import build_scene
+
+    cfg = RunConfig.build(scale=1)
+    a, _ = build_scene(cfg)
+    a.run(steps=200)
+    a._grow_pairs(5000)
+    state = a.state()
+    assert not set(Scene.SCRATCH) & set(state)
+    b, _ = build_scene(cfg)
+    b.load_state({**state, "pf": np.zeros(3)})  # an unknown array (an older build's scratch) is ignored
+    assert b.slot.shape[0] == b.pair_i.shape[0] == a.pair_i.shape[0] and b.contrib.shape[0] == 2 * b.slot.shape[0]
+    for scene in (a, b):
+        scene.threads = 2
+        scene.counters[L.C_SPLIT] = 1
+        scene.remove([3])
+        scene.run(steps=300)
+    np.testing.assert_array_equal(a.pos, b.pos)
+    np.testing.assert_array_equal(a.pair_shear, b.pair_shear)

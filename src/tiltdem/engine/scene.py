@@ -105,8 +105,6 @@ class Scene:
         self.removed_reason = np.zeros(n, dtype=np.int8)
         self.force = np.zeros((n, 3))
         self.torque = np.zeros((n, 3))
-        self.adj_start = np.zeros(n + 1, dtype=np.int64)
-        self.cand_start = np.zeros(n + 1, dtype=np.int64)
         self.pos_at_build = np.zeros((n, 3))
         self.floor_shear = np.zeros((n, 3))
         self.floor_fn = np.zeros(n)
@@ -135,6 +133,16 @@ class Scene:
         self.tmp_j = np.zeros(capacity, dtype=np.int64)
         self.tmp_shear = np.zeros((capacity, 3))
         self.tmp_normal = np.zeros((capacity, 3))
+        self._alloc_scratch()
+
+    # rebuilt by the loop from the lists whenever it needs them: not part of the state
+    SCRATCH = ("adj_start", "cand_start", "slot", "contrib")
+
+    def _alloc_scratch(self) -> None:
+        """The passes' index and slot arrays (engine.passes), sized for the spheres and pair capacity."""
+        n, capacity = self.pos.shape[0], self.pair_i.shape[0]
+        self.adj_start = np.zeros(n + 1, dtype=np.int64)
+        self.cand_start = np.zeros(n + 1, dtype=np.int64)
         self.slot = np.zeros((capacity, 2), dtype=np.int64)
         self.contrib = np.zeros((2 * capacity, SLOT_SIZE))
 
@@ -177,6 +185,7 @@ class Scene:
         for new, o in zip((self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft), old_plate):
             new[:n0] = o
         self._alloc_pairs_for(n0 + k)
+        self._alloc_scratch()
         if self._skin is None:
             self._skin = default_skin(float(radius[0]))
         self.fparams[L.F_SKIN] = self._skin
@@ -325,15 +334,15 @@ class Scene:
 
     # ------------------------------------------------------------------ exact restarts
     def state(self) -> dict[str, np.ndarray]:
-        """Copies of every array the loop reads or writes (springs, lists, counters, ...): with
-        ``load_state`` on a scene built the same way, the run continues bit for bit."""
-        out = {name: value.copy() for name, value in vars(self).items() if isinstance(value, np.ndarray)}
+        """Copies of every array the loop reads or writes (springs, lists, counters, ...), less its
+        scratch: with ``load_state`` on a scene built the same way, the run continues bit for bit."""
+        out = {name: value.copy() for name, value in self._arrays().items() if name not in self.SCRATCH}
         out["_skin"] = np.array(np.nan if self._skin is None else self._skin)
         return out
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore ``state()``; refuses arrays that do not belong to this scene."""
-        mine = {name for name, value in vars(self).items() if isinstance(value, np.ndarray)}
+        mine = set(self._arrays()) - set(self.SCRATCH)
         missing = mine - set(state)
         if missing:
             raise ValueError(f"scene state lacks {sorted(missing)}")
@@ -341,12 +350,16 @@ class Scene:
             old, new = getattr(self, name), np.asarray(state[name])
             if new.dtype != old.dtype or (new.ndim != old.ndim):
                 raise ValueError(f"scene state array {name!r} has dtype {new.dtype}/{new.ndim}-d, expected {old.dtype}")
-            capacity_sized = name in ("trace", "slot", "contrib") or name.startswith(("pair_", "tmp_"))
+            capacity_sized = name == "trace" or name.startswith(("pair_", "tmp_"))
             if not capacity_sized and new.shape != old.shape:
                 raise ValueError(f"scene state array {name!r} has shape {new.shape}, expected {old.shape}")
             setattr(self, name, new.copy())
+        self._alloc_scratch()  # for the restored pair capacity
         skin = float(state["_skin"])
         self._skin = None if np.isnan(skin) else skin
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        return {name: value for name, value in vars(self).items() if isinstance(value, np.ndarray)}
 
     # ------------------------------------------------------------------ reading
     @property
