@@ -316,7 +316,8 @@ class Experiment:
                                   "an exact restart needs the same version; start the run again")
         stored = RunConfig(**meta["config"])
         if stored.config_hash() != meta["config_hash"]:
-            raise CheckpointError(f"{folder}: checkpoint's config does not match its hash (damaged)")
+            raise CheckpointError(f"{folder}: checkpoint's config does not match its hash: damaged, or written by "
+                                  "an older build with other run parameters; start the run again")
         if config is not None and config.config_hash() != meta["config_hash"]:
             changed = [k for k, v in config.model_dump().items() if stored.model_dump().get(k) != v]
             raise CheckpointError(f"{folder}: checkpoint is from another config (differs in: {', '.join(changed)}); "
