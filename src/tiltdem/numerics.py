@@ -6,6 +6,9 @@
   No reassociation and no NaN/inf assumptions, so the blow-up check still sees NaN, and results are
   bit-identical run to run on the same CPU and Numba version. A CPU without FMA rounds differently
   (last bits), which is why bit-equality is promised per machine, not across machines.
+
+Also here: the guard against stale caches of edited callees, the threading layer's priority, and
+the helper that builds one kernel both serial and threaded.
 """
 
 import hashlib
@@ -25,7 +28,8 @@ def drop_stale_kernel_caches(package: Path = Path(__file__).resolve().parent) ->
     Numba checks only the file of each cached function, not the files of the functions it calls
     (a kernel in loop.py keeps running an old copy of a kernel edited in passes.py). A stamp of
     all sources in ``__pycache__/kernels.stamp`` catches that. Returns True if caches were dropped.
-    A read-only installation is left alone (its sources do not change)."""
+    A read-only installation is left alone (its sources do not change), and so are caches that
+    NUMBA_CACHE_DIR puts elsewhere."""
     digest = hashlib.sha1()
     for path in sorted(package.rglob("*.py")):
         digest.update(str(path.relative_to(package)).encode())
@@ -46,9 +50,10 @@ def drop_stale_kernel_caches(package: Path = Path(__file__).resolve().parent) ->
 drop_stale_kernel_caches()
 
 # Threading layer for the threaded step (``threads`` > 1): GNU OpenMP first. Measured here, 2 threads
-# on 2 cores: the pair pass takes 0.53x the 1-thread time with OpenMP but 0.90x with TBB (whose
-# workers do not keep up with a few hundred microseconds of work per region) and 0.9x with Numba's
-# own workqueue. An explicit NUMBA_THREADING_LAYER or NUMBA_THREADING_LAYER_PRIORITY wins.
+# on 2 cores: the pair pass takes 0.54-0.57x the 1-thread time with OpenMP but 0.90x with TBB (whose
+# workers do not keep up with a few hundred microseconds of work per region) and 0.8-0.96x with
+# Numba's own workqueue, which is 2.5x slower to begin with. An explicit NUMBA_THREADING_LAYER or
+# NUMBA_THREADING_LAYER_PRIORITY wins.
 _layer_set_by_user = any(k in os.environ for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"))
 if not _layer_set_by_user:
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
@@ -56,9 +61,9 @@ if not _layer_set_by_user:
 
 def serial_and_threaded(fn):
     """Two Numba builds of one plain-Python kernel whose main loop is a ``prange``: a serial one
-    (``prange`` runs as ``range``; no threading layer is started, so a later ``fork`` is safe) and a
-    threaded one. Numba's cache tells functions apart by qualified name, not by compile flags, so
-    each build gets its own (``<name>_serial``, ``<name>_threaded``)."""
+    (``prange`` runs as ``range``: the serial step never enters a parallel region) and a threaded
+    one. Numba's cache tells functions apart by qualified name, not by compile flags, so each build
+    gets its own name (``<name>_serial``, ``<name>_threaded``)."""
     builds = []
     for suffix, flags in (("_serial", KERNEL), ("_threaded", dict(KERNEL, parallel=True))):
         copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)

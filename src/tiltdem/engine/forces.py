@@ -15,6 +15,10 @@ A contact exists while delta >= 0; the first step with delta < 0 erases its spri
 interaction), so a new contact starts with zero shear.
 
 Coefficient rows: ``coef[0]`` sphere-sphere, ``coef[1]`` sphere-wall; columns KN, KT, CN, CT, MU.
+
+Here: the laws as scalar functions (``sphere_pair_law``, ``wall_law``, ``plate_geometry``) and the
+serial pair loop (``pair_forces``). The floor and plate contacts are applied sphere by sphere in the
+sphere pass of ``engine.passes``, as is the threaded pair loop.
 """
 
 from __future__ import annotations

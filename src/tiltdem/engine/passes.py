@@ -72,7 +72,7 @@ def build_candidate_start(n, cand_s, n_cand, cand_start):
 
 @njit(**PARALLEL)
 def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft,
-               coef, dt, slot, contrib):
+                      coef, dt, slot, contrib):
     """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
     into a slot of each of its spheres."""
     kn = coef[0, KN]
