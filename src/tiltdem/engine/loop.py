@@ -145,6 +145,11 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
         for p in range(n_boxes):
             for q in range(3):
                 box_vel[p, q] = vc[q] if box_moves[p] else 0.0
+        # the sphere pass's arguments after (n, gather), the same for both builds
+        sphere_args = (adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel, plate_shear, plate_normal,
+                       plate_fn, plate_ft, has_floor, floor_z[0], floor_vel, floor_shear, floor_fn, floor_ft, pos, vel,
+                       omega, radius, mass, inertia, active, imposed, force, torque, gravity, coef, dt, cundall, vmax,
+                       pos_at_build, remove_above, kill_box, removed_step, removed_reason, step + 1)
         if not split:  # serial: the pairs add straight into force, torque
             for i in range(n):
                 for q in range(3):
@@ -152,21 +157,11 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
                     torque[i, q] = 0.0
             pair_forces(pos, vel, omega, radius, force, torque,
                         pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
-            bad, max_disp2, removed = sphere_pass_serial(
-                n, False, adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
-                plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z[0], floor_vel,
-                floor_shear, floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
-                gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step, removed_reason,
-                step + 1)
+            bad, max_disp2, removed = sphere_pass_serial(n, False, *sphere_args)
         else:  # threaded: pairs into their spheres' slots, then every sphere sums its own
             pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal,
                               pair_fn, pair_ft, coef, dt, slot, contrib)
-            bad, max_disp2, removed = sphere_pass_threaded(
-                n, True, adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
-                plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z[0], floor_vel,
-                floor_shear, floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
-                gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step, removed_reason,
-                step + 1)
+            bad, max_disp2, removed = sphere_pass_threaded(n, True, *sphere_args)
         if bad >= 0:
             counters[C_STATUS] = UNSTABLE
             counters[C_BAD] = bad
