@@ -41,8 +41,9 @@ INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
 
 @contextlib.contextmanager
 def deferred_interrupt():
-    """Hold Ctrl-C (SIGINT) until the block is done, so that a row is written to both the CSV and
-    run.h5 or to neither; the KeyboardInterrupt comes right after. A no-op outside the main thread
+    """Hold Ctrl-C (SIGINT) until the block (or, as ``@deferred_interrupt()``, the method) is done, so
+    that a row is written to both the CSV and run.h5 or to neither; the KeyboardInterrupt comes
+    right after. A no-op outside the main thread
     and where SIGINT is ignored."""
     if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         yield  # not the main thread, or Ctrl-C ignored anyway (a background job)
@@ -55,16 +56,6 @@ def deferred_interrupt():
         signal.signal(signal.SIGINT, previous)
     if caught:
         raise KeyboardInterrupt
-
-
-def _uninterrupted(method):
-    """Run a writer method under ``deferred_interrupt``."""
-    def wrapper(*args, **kwargs):
-        with deferred_interrupt():
-            return method(*args, **kwargs)
-    wrapper.__doc__ = method.__doc__
-    wrapper.__name__ = method.__name__
-    return wrapper
 
 
 def check_writable(folder: Path) -> None:
@@ -174,18 +165,18 @@ class RunWriter:
         self._csv_file.flush()
         return self
 
+    @deferred_interrupt()
     def add_row(self, row: dict[str, Any]) -> None:
-        with deferred_interrupt():
-            self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
-            self._csv_file.flush()
-            g = self.h5["extractions"]
-            for c in COLUMNS:
-                ds = g[c]
-                ds.resize((ds.shape[0] + 1,))
-                ds[-1] = row[c]
-            self.h5.flush()
+        self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
+        self._csv_file.flush()
+        g = self.h5["extractions"]
+        for c in COLUMNS:
+            ds = g[c]
+            ds.resize((ds.shape[0] + 1,))
+            ds[-1] = row[c]
+        self.h5.flush()
 
-    @_uninterrupted
+    @deferred_interrupt()
     def add_trace(self, trace: np.ndarray) -> None:
         """Append rows (t, E_kinetic, N_active)."""
         if trace.shape[0] == 0:
@@ -197,7 +188,7 @@ class RunWriter:
             ds.resize((m + trace.shape[0],))
             ds[m:] = trace[:, k]
 
-    @_uninterrupted
+    @deferred_interrupt()
     def add_snapshot(self, snap: dict[str, Any]) -> None:
         name = f"n_{int(snap['n']):05d}"
         g = self.h5["snapshots"]
@@ -210,7 +201,7 @@ class RunWriter:
             s.attrs[key] = snap[key]
         self.h5.flush()
 
-    @_uninterrupted
+    @deferred_interrupt()
     def add_frame(self, frame: dict[str, Any]) -> None:
         g = self.h5["frames"]
         s = g.create_group(f"f_{len(g):06d}")
