@@ -125,6 +125,14 @@ class Run:
     def n_s(self) -> int | None:
         return self.summary.get("n_s")
 
+    @property
+    def t_onset(self) -> float | None:
+        """Time [s] at which extraction n_s, the one that set the avalanche off, began (the end of
+        interval n_s - 1; 0 if n_s = 0); None without an avalanche."""
+        if self.n_s is None:
+            return None
+        return float(self.table.loc[self.n_s - 1, "t"]) if self.n_s >= 1 else 0.0
+
     # ------------------------------------------------------------------ table and trace
     @cached_property
     def table(self) -> pd.DataFrame:
@@ -158,10 +166,9 @@ class Run:
     def trace_around_collapse(self, before: float = 3.0, after: float | None = None) -> pd.DataFrame:
         """The trace from ``before`` s ahead of the collapse onset (extraction n_s) to the end
         (or ``after`` s past the onset); empty if there was no avalanche."""
-        n_s = self.n_s
-        if n_s is None:
+        t_s = self.t_onset
+        if t_s is None:
             return self.trace.iloc[0:0]
-        t_s = float(self.table.loc[n_s - 1, "t"]) if n_s >= 1 else 0.0  # extraction n_s starts there
         tr = self.trace
         keep = tr["t"] >= t_s - before
         if after is not None:

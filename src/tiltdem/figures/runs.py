@@ -160,7 +160,7 @@ def figure4(run: Run, out: str | Path, count: int = 6, pdf: bool = False) -> lis
     start = int(quiet[-1]) if quiet.size else 0
     pick = np.unique(np.linspace(start, peak, min(count, peak - start + 1)).round().astype(int))
     states = [frames[k] for k in pick]
-    t0 = float(run.table.loc[run.n_s - 1, "t"]) if run.n_s and run.n_s >= 1 else 0.0
+    t0 = run.t_onset or 0.0
     labels = [f"t - t(n_s) = {st.t - t0:.1f} s" for st in states]
     cfg = run.config
     title = (f"Figure 4: the collapse after extraction n_s = {run.n_s} (n_c = {run.n_c}), N0 = {cfg.n0}, "
@@ -233,7 +233,7 @@ def energy_trace(run: Run, out: str | Path, pdf: bool = False) -> list[Path]:
         twin = ax_b.twinx()
         twin.plot(near["t"], near["N_active"], color="C1", lw=1.0, label="spheres in the scene")
         twin.set_ylabel("spheres in the scene", color="C1")
-        t_s = float(run.table.loc[run.n_s - 1, "t"]) if run.n_s and run.n_s >= 1 else 0.0
+        t_s = run.t_onset or 0.0
         ax_b.axvline(t_s, color="k", ls="--", lw=0.8)
         ax_b.set_title(f"(b) the collapse; dashed: extraction n_s = {run.n_s}")
     fig.suptitle(f"Kinetic energy, N0 = {cfg.n0}, theta = {cfg.theta:g} deg, seed {cfg.seed}")
