@@ -169,8 +169,8 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
             report.counts = catalog.counts()
             report.elapsed = time.perf_counter() - t0
             return report
-        _execute(sweep, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report, workers, scheduler,
-                 client, progress, log, task or execute_run)
+        _execute(sweep, wanted, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report, workers,
+                 scheduler, client, progress, log, task or execute_run)
         report.counts = catalog.counts()
         report.elapsed = time.perf_counter() - t0
         return report
@@ -185,11 +185,10 @@ class _Eta:
     finished runs really took: runs of one sweep differ by orders of magnitude (an instant avalanche
     against a run that extracts every sphere), so counting runs alone would mislead."""
 
-    def __init__(self, sweep, todo, n_workers: int):
+    def __init__(self, configs: dict, todo, n_workers: int):
         from .estimate import run_seconds
 
-        cfgs = {run_key(c): c for c in sweep.runs}
-        self.est = {h: run_seconds(cfgs[h]) for h in todo}
+        self.est = {h: run_seconds(configs[h]) for h in todo}
         self.done_est = 0.0
         self.done_wall = 0.0
         self.workers = max(1, n_workers)
@@ -207,7 +206,8 @@ class _Eta:
         return f"{report.done} done, {report.failed} failed, ETA ~{human(left)}"
 
 
-def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, scheduler, client, progress, log, task):
+def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers, scheduler, client, progress, log, task):
+    """Submit the runs ``todo`` (keys of ``configs``) to Dask and record each outcome in the catalog."""
     from distributed import Client, wait
 
     cluster = None
@@ -234,7 +234,7 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
 
         bar = tqdm(total=len(todo), unit="run", dynamic_ncols=True, desc=sweep.name,
                    bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}{postfix}]")
-    eta = _Eta(sweep, todo, n_workers)
+    eta = _Eta(configs, todo, n_workers)
     if bar:
         bar.set_postfix_str(eta.text(report, todo) + " (estimated)")
     futures: dict[Any, str] = {}
@@ -243,13 +243,12 @@ def _execute(sweep, catalog, runs_dir, todo, attempts, report, workers, schedule
     rank = {h: len(todo) - i for i, h in enumerate(todo)}  # Dask runs higher priorities first
 
     def submit(h: str) -> None:
-        cfg = catalog_cfg[h]
+        cfg = configs[h]
         fut = client.submit(task, cfg.model_dump_json(), str(runs_dir.resolve()), h, priority=rank[h],
                             key=f"tiltdem-run-{h}-{uuid.uuid4().hex[:8]}", pure=False)
         futures[fut] = h
         catalog.mark_submitted(h)
 
-    catalog_cfg = {run_key(c): c for c in sweep.runs}
     running: set[str] = set()
     try:
         for h in todo:
