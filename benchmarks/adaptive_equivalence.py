@@ -105,6 +105,11 @@ def summarise(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def read_rows(path) -> list[dict]:
+    """The results of a study's ``.jsonl`` log, one dict per run."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines()]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", nargs="+", default=["1:30", "2:10"],
@@ -124,12 +129,11 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     log = out.with_suffix(".jsonl")
-    rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    rows = read_rows(log) if log.exists() else []
     for other in args.merge:
-        rows += [json.loads(line) for line in Path(other).read_text().splitlines()]
+        rows += read_rows(other)
     for other in args.reuse_fixed:
-        rows += [r for r in map(json.loads, Path(other).read_text().splitlines())
-                 if r["protocol"] == "fixed" and r["theta"] == args.theta]
+        rows += [r for r in read_rows(other) if r["protocol"] == "fixed" and r["theta"] == args.theta]
     done = {(r["scale"], r["seed"], r["protocol"]) for r in rows}
     plan = []
     for item in args.runs:  # "scale:count" (seeds 1..count) or "scale:first-last"
