@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from .sweep import ORDERS
 
 
 def _fail(message: str) -> int:
@@ -46,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="local worker processes (default: one per core)")
     s.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     s.add_argument("--retry-failed", action="store_true", help="run the runs recorded as failed again")
-    s.add_argument("--order", choices=("cheap", "long", "file"), default="cheap",
+    s.add_argument("--order", choices=ORDERS, default="cheap",
                    help="cheap: smallest estimated cost first (default; most results soonest), "
                         "long: largest first (shortest total on many workers), file: the file's order")
     s.add_argument("--dry-run", action="store_true", help="validate and list the runs; run nothing")
