@@ -12,41 +12,54 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from pathlib import Path
 
 from . import __version__
 from .errors import ConfigError, NumericalInstability
+from .progress import RunProgress
 
-# CLI flag -> RunConfig field
-RUN_FLAGS = {
-    "theta": (float, "tilt angle theta [deg], in (0, 90)"),
-    "scale": (int, "system scale s >= 1 (N0 = 90, 372, 846, 1512, 2370 for s = 1..5)"),
-    "mu": (float, "friction coefficient mu >= 0"),
-    "fence_height": (float, "fence height h/d in (0, 1]"),
-    "kn": (float, "normal contact stiffness kn [N/m] > 0"),
-    "seed": (int, "seed of the extraction order >= 0"),
-    "interval": (float, "time between extractions [s] > 0, or 'adaptive': as soon as the pile is at rest "
-                        "(at most the config's interval, 3 s by default)"),
-    "max_extractions": (int, "stop after this many extractions"),
-    "dt": (float, "time step [s]"),
-    "threads": (int, "Numba threads for the time step (default 1; 2 is 1.4-1.6x faster from ~800 spheres; same results)"),
-}
+# CLI flags of `tiltdem run`: RunConfig fields (help, default and range from the config model)
+RUN_FLAGS = ("theta", "scale", "mu", "fence_height", "kn", "seed", "interval", "max_extractions", "dt", "threads")
+FLAG_TYPES = {"scale": int, "seed": int, "max_extractions": int, "threads": int}
+
+# below this many spheres the threaded step is slower than the serial one (benchmarks/bench_threads.py,
+# docs/performance.md)
+THREADS_PAY_FROM = 800
+
+
+def _flag_help(name: str) -> str:
+    from .config import describe_field
+
+    text = describe_field(name)
+    if name == "interval":
+        text += "; or 'adaptive': the next extraction as soon as the pile is at rest (at most interval)"
+    if name == "threads":
+        text += f"; pays from about {THREADS_PAY_FROM} spheres (scale >= 3), slower below; the same results"
+    return text.replace("%", "%%")
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tiltdem", description="Tilted granular monolayer: DEM of the extraction experiment.")
     p.add_argument("--version", action="version", version=f"tiltdem {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     r = sub.add_parser("run", help="run the extraction protocol once",
-                       description="Run the paper's protocol (settle, shake, rest, extractions until the avalanche).")
-    r.add_argument("config", nargs="?", help="optional TOML file of run parameters (flags override it)")
-    for name, (typ, help_) in RUN_FLAGS.items():
-        conv = _interval if name == "interval" else _typed(name, typ)
-        r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=help_)
+                       description="Run the paper's protocol (settle, shake, rest, extractions until the avalanche) "
+                                   "and write a run folder. Every parameter: docs/parameters.md; any of them can be "
+                                   "set in a TOML file.")
+    r.add_argument("config", nargs="?", help="optional TOML file of run parameters, at top level or under [run] "
+                                             "(flags override it)")
+    for name in RUN_FLAGS:
+        conv = _interval if name == "interval" else _typed(name, FLAG_TYPES.get(name, float))
+        r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=_flag_help(name))
+    r.add_argument("--extraction-order", metavar="FILE", default=None,
+                   help="extract the spheres in this order instead of at random: one sphere id a line (ids as in "
+                        "run.h5 and extractions.csv's extracted_id); an id not inside at its turn is an error")
     r.add_argument("--resume", metavar="RUN", default=None,
                    help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit)")
-    r.add_argument("--out", default=None, help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed})")
+    r.add_argument("--out", default=None,
+                   help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed}, then -adaptive and a "
+                        "short hash of any other parameter that is not the default); must not hold a run already")
+    r.add_argument("--force", action="store_true", help="replace the run in --out (its whole folder is deleted first)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(handler=cmd_run)
     for register in _command_modules():
@@ -93,59 +106,118 @@ def _fail(message: str) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .config import RunConfig
-    from .protocol.experiment import Experiment
-    from .storage.output import check_writable
+    from .protocol.experiment import Experiment, ExtractionOrderError, outcome_line
 
     overrides = {name: getattr(args, name) for name in RUN_FLAGS}
     if overrides["interval"] == "adaptive":
         overrides["interval"] = None
         overrides["adaptive_interval"] = True
     try:
+        if args.extraction_order:
+            overrides["extraction_order"] = read_extraction_order(args.extraction_order)
         if args.resume:
             out, exp = _resume(args, overrides)
             cfg = exp.cfg
         else:
-            if args.config:
-                cfg = RunConfig.from_toml(args.config, **overrides)
-            else:
-                cfg = RunConfig.build(**overrides)
-            out = Path(args.out) if args.out else Path("runs") / f"s{cfg.scale}-theta{cfg.theta:g}-mu{cfg.mu:g}-seed{cfg.seed}"
-            check_writable(out)
+            cfg, out = _new_run(args, overrides)
             exp = None
     except ConfigError as exc:
         return _fail(str(exc))
     print(f"tiltdem {__version__}: N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
-          f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, seed = {cfg.seed}"
+          f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, "
+          f"{'extraction order from file' if cfg.extraction_order is not None else f'seed = {cfg.seed}'}"
           f"{', adaptive interval' if cfg.adaptive_interval else ''} -> {out}")
     if exp is None:
         exp = Experiment(cfg)
     else:
         print(f"resuming after extraction {exp._resume['n']} (t = {exp.scene.time:.1f} s)")
-    bar = None if args.quiet else _ProgressBar(cfg)
+    if cfg.threads > 1 and cfg.n0 < THREADS_PAY_FROM:
+        exp.warnings.append(f"threads = {cfg.threads} with N0 = {cfg.n0}: the threaded step pays from about "
+                            f"{THREADS_PAY_FROM} spheres (docs/performance.md); below that it is slower than threads = 1")
+        print(f"tiltdem: warning: {exp.warnings[-1]}", file=sys.stderr)
+    compiling = not kernels_cached()
+    if compiling and args.quiet:
+        print("compiling the kernels (first run only, about 30-60 s; 1-2 min more for threads > 1)")
+    bar = None if args.quiet else RunProgress(cfg, compiling)
     try:
-        result = exp.run(out, progress=None if bar is None else bar.update)
+        try:
+            result = exp.run(out, progress=bar)
+        finally:
+            if bar is not None:
+                bar.close(finished=sys.exc_info()[0] is None)
     except KeyboardInterrupt:
-        if bar:
-            bar.close()
-        print(f"interrupted: partial results kept in {out}", file=sys.stderr)
+        print(f"\ninterrupted: partial results kept in {out}; continue with `tiltdem run --resume {out}`",
+              file=sys.stderr)
         return 130
+    except ExtractionOrderError as exc:
+        print(f"tiltdem: error: extraction_order: {exc}. Partial results in {out}", file=sys.stderr)
+        return 2
     except NumericalInstability as exc:
-        if bar:
-            bar.close()
         print(f"tiltdem: error: {exc}. Partial results in {out}", file=sys.stderr)
         return 1
-    if bar:
-        bar.close()
-    s = result.summary
-    n_c = "none" if s["n_c"] is None else s["n_c"]
-    n_s = "-" if s["n_s"] is None else s["n_s"]
-    z0, z_c = (_fmt3(s[k]) for k in ("z0", "z_c"))
-    print(f"regime = {s['regime']}, n_c = {n_c}, n_s = {n_s}, z0 = {z0}, z_c = {z_c}, "
-          f"r_m = {s['r_m']:.3f}, extractions = {s['n_extractions']}, sim time = {s['sim_time']:.1f} s, "
-          f"wall time = {s['wall_time']:.1f} s")
-    print(f"wrote {out}/summary.json, extractions.csv, run.h5")
+    print(outcome_line(result.summary))
+    print(f"wrote {out}/summary.json, extractions.csv, run.h5, run.log")
     return 0
+
+
+def read_extraction_order(path: str) -> tuple[int, ...]:
+    """Sphere ids from a file, one a line (blank lines and # comments allowed); ConfigError if unreadable."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as exc:
+        raise ConfigError("extraction_order", f"cannot read {path}: {exc.strerror or exc}") from None
+    ids = []
+    for k, line in enumerate(lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        try:
+            ids.append(int(text))
+        except ValueError:
+            raise ConfigError("extraction_order", f"{path}, line {k}: {text!r} is not a sphere id "
+                                                  "(one integer a line)") from None
+    if not ids:
+        raise ConfigError("extraction_order", f"{path} holds no sphere id")
+    return tuple(ids)
+
+
+def kernels_cached() -> bool:
+    """True if the compiled kernels are in the package's disk cache (the run will not compile them)."""
+    engine = Path(__file__).resolve().parent / "engine" / "__pycache__"
+    return any(engine.glob("loop.run_steps-*.nbi"))
+
+
+def _new_run(args: argparse.Namespace, overrides: dict):
+    """The config and the folder of a new run; ConfigError if the folder holds a run (without --force)."""
+    from .config import RunConfig
+    from .storage.output import check_writable, clear_run_folder, run_folder_state
+
+    if args.config:
+        cfg = RunConfig.from_toml(args.config, **overrides)
+    else:
+        cfg = RunConfig.build(**overrides)
+    out = Path(args.out) if args.out else Path("runs") / cfg.run_name()
+    state = run_folder_state(out)
+    if state == "run" and not args.force:
+        status = _run_status(out)
+        resume = "" if status == "completed" else f"continue it with `tiltdem run --resume {out}`, "
+        raise ConfigError("out", f"{out} holds a run already ({status}): {resume}replace it with --force, or "
+                                 "choose another --out")
+    if state == "other":
+        raise ConfigError("out", f"{out} exists and is not a run folder: choose another --out")
+    if args.force:
+        clear_run_folder(out)
+    check_writable(out)
+    return cfg, out
+
+
+def _run_status(folder: Path) -> str:
+    import json
+
+    try:
+        return str(json.loads((folder / "summary.json").read_text()).get("status", "unknown status"))
+    except (OSError, ValueError):
+        return "no summary: killed, or still running"
 
 
 def _resume(args: argparse.Namespace, overrides: dict):
@@ -155,10 +227,17 @@ def _resume(args: argparse.Namespace, overrides: dict):
     from .config import RunConfig
     from .protocol.experiment import Experiment
     from .storage.checkpoint import CheckpointError
+    from .storage.output import run_folder_state
 
     out = Path(args.resume)
     if args.out and Path(args.out) != out:
         raise ConfigError("out", "--resume continues the run in its own folder; drop --out")
+    if args.force:
+        raise ConfigError("force", "--force starts a run afresh, --resume continues one: give one of them")
+    if not out.exists():
+        raise ConfigError("resume", f"no folder {out}")
+    if run_folder_state(out) != "run":
+        raise ConfigError("resume", f"{out} is not a run folder (no summary.json, run.h5 or checkpoint.npz)")
     summary = out / "summary.json"
     if summary.exists():
         try:
@@ -167,6 +246,10 @@ def _resume(args: argparse.Namespace, overrides: dict):
             status = None
         if status == "completed":
             raise ConfigError("resume", f"{out} is a completed run: nothing to resume")
+    if not (out / "checkpoint.npz").exists():
+        raise ConfigError("resume", f"{out} has no checkpoint: the run stopped before its first one (written after "
+                                    f"the initial stage and every checkpoint_every extractions); start it again "
+                                    f"with --force")
     given = {k: v for k, v in overrides.items() if v is not None}
     config = None
     try:
@@ -183,53 +266,6 @@ def _resume(args: argparse.Namespace, overrides: dict):
     except (OSError, KeyError) as exc:
         raise ConfigError("resume", f"{out}: not a readable run folder ({exc})") from None
     return out, exp
-
-
-def _fmt3(x) -> str:
-    """Three decimals, or '-' for a value that is undefined (None or NaN: no sphere left inside)."""
-    return "-" if x is None or not math.isfinite(x) else f"{x:.3f}"
-
-
-class _ProgressBar:
-    """tqdm bar over simulated time. Without --max-extractions the total assumes the model's n_c
-    (z0 = 5.22, z_c = 4.27) and grows when the run goes past it."""
-
-    def __init__(self, cfg):
-        from tqdm import tqdm
-
-        self.cfg = cfg
-        self.t_stages = cfg.settle_time + cfg.shake_time + cfg.rest_time
-        n0 = cfg.n0
-        n_est = math.log(4.27 / 5.22) / math.log(1.0 - 2.0 / n0) if n0 > 2 else 1.0
-        self.fixed = cfg.max_extractions is not None
-        self.n_est = cfg.max_extractions if self.fixed else int(math.ceil(n_est))
-        self.bar = tqdm(total=self._total(self.n_est), unit="s", unit_scale=False, dynamic_ncols=True,
-                        bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s sim "
-                                   "[{elapsed}<{remaining}{postfix}]")
-        self.t_last = 0.0
-        self.w0 = time.perf_counter()
-
-    def _total(self, n: int) -> float:
-        # adaptive: most intervals end at rest_min_time on a pile at rest
-        per = self.cfg.rest_min_time if self.cfg.adaptive_interval else self.cfg.interval
-        return self.t_stages + per * n
-
-    def update(self, info: dict) -> None:
-        t, n = info["t"], info["n"]
-        if n >= self.n_est and not self.fixed:
-            self.n_est = n + max(1, n // 10)
-            self.bar.total = self._total(self.n_est)
-        self.bar.update(t - self.t_last)
-        self.t_last = t
-        rate = info["step"] / max(time.perf_counter() - self.w0, 1e-9)
-        self.bar.set_description(f"{info['stage']:>7} n={n}", refresh=False)
-        eta = "" if self.fixed else f", ETA assumes n_c ~ {self.n_est}"
-        self.bar.set_postfix_str(f"{rate:,.0f} steps/s{eta}", refresh=False)
-
-    def close(self) -> None:
-        self.bar.total = self.bar.n  # the run is over, whatever the estimate said
-        self.bar.refresh()
-        self.bar.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,8 +11,9 @@ import hashlib
 import json
 import math
 import tomllib
+from functools import lru_cache
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -79,6 +80,12 @@ class RunConfig(BaseModel):
     stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval")
     contact_threshold: float = Field(0.0, ge=0.0, le=1e-3, description="overlap above which a contact counts in z [m]")
     seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the extraction order [-]")
+    extraction_order: tuple[int, ...] | None = Field(
+        None, description="sphere ids to extract, in this order, instead of the seeded random pick (ids as in run.h5: "
+                          "the lattice's row-major order from the downhill row); None: random [-]")
+    extraction_order_missing: Literal["error", "skip"] = Field(
+        "error", description="extraction_order: an id that is not inside when its turn comes stops the run with an "
+                             "error naming the extraction, or is skipped [-]")
 
     # --- restarts
     checkpoint_every: int = Field(5, ge=0, le=10**6, description="write a checkpoint every k extractions (0: never) [-]")
@@ -97,6 +104,22 @@ class RunConfig(BaseModel):
         for name in ("extraction_speed", "shake_velocity"):
             if getattr(self, name) >= self.vmax:
                 raise ValueError(f"{name} = {getattr(self, name):g} m/s must be below vmax = {self.vmax:g} m/s")
+        return self
+
+    @model_validator(mode="after")
+    def _check_extraction_order(self) -> "RunConfig":
+        if self.extraction_order is None:
+            return self
+        n0 = self.n0
+        bad = [i for i in self.extraction_order if not 0 <= i < n0]
+        if bad:
+            raise ValueError(f"extraction_order has id {bad[0]}, ids must be in [0, {n0 - 1}] "
+                             f"for N0 = {n0} (scale = {self.scale})")
+        seen: set[int] = set()
+        for k, i in enumerate(self.extraction_order):
+            if i in seen:
+                raise ValueError(f"extraction_order repeats id {i} (entry {k + 1}): a sphere can be extracted only once")
+            seen.add(i)
         return self
 
     @model_validator(mode="after")
@@ -146,6 +169,26 @@ class RunConfig(BaseModel):
         th = math.radians(self.theta)
         return (0.0, -self.gravity * math.sin(th), -self.gravity * math.cos(th))
 
+    # fields that name a run in its default folder, and fields that do not change its results
+    NAME_FIELDS: ClassVar[tuple[str, ...]] = ("scale", "theta", "mu", "seed")
+    SAME_RESULTS: ClassVar[tuple[str, ...]] = ("threads",)
+
+    def run_name(self) -> str:
+        """The default run folder's name: ``s{scale}-theta{theta}-mu{mu}-seed{seed}``, then
+        ``-adaptive`` for the adaptive interval and ``-`` a short hash of every other field that
+        differs from its default (so that two configs never share a name; ``threads`` is left out:
+        it gives the same bits)."""
+        name = f"s{self.scale}-theta{self.theta:g}-mu{self.mu:g}-seed{self.seed}"
+        if self.adaptive_interval:
+            name += "-adaptive"
+        defaults = _defaults_json()
+        rest = {k: v for k, v in self.model_dump(mode="json").items()
+                if k not in self.NAME_FIELDS + self.SAME_RESULTS and v != defaults[k]
+                and not (k == "adaptive_interval")}
+        if rest:
+            name += "-" + hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()[:8]
+        return name
+
     def config_hash(self) -> str:
         """A stable hash of every field (sha256 of the sorted JSON), first 16 hex digits."""
         text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
@@ -169,10 +212,46 @@ class RunConfig(BaseModel):
             raise ConfigError("config", f"file not found: {path}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("config", f"{path} is not valid TOML: {exc}") from None
-        if "run" in data and isinstance(data["run"], dict):
-            data = data["run"]
+        data = run_table(data, str(path))
         data.update({k: v for k, v in overrides.items() if v is not None})
         return cls.build(**data)
+
+
+@lru_cache(maxsize=1)
+def _defaults_json() -> dict[str, Any]:
+    return RunConfig().model_dump(mode="json")
+
+
+SWEEP_TABLES = ("sweep", "grid", "points", "base")
+
+
+def run_table(data: dict[str, Any], source: str = "config") -> dict[str, Any]:
+    """The run parameters of a parsed TOML file: its top-level keys merged with its ``[run]`` table.
+
+    A key given in both places, a table other than ``[run]`` (a sweep file's ``[sweep]``, ``[grid]``,
+    ...) or a ``run`` that is not a table is refused with a ConfigError: no key is ever ignored."""
+    tables = [k for k, v in data.items() if isinstance(v, (dict, list)) and k != "run" and not _is_value_list(k, v)]
+    if any(t in SWEEP_TABLES for t in tables):
+        raise ConfigError("config", f"{source} is a sweep file ([{'], ['.join(t for t in tables if t in SWEEP_TABLES)}]): "
+                                    f"run it with `tiltdem sweep {source}`")
+    if tables:
+        raise ConfigError("config", f"{source}: unknown table(s) [{'], ['.join(tables)}]; run parameters go at top "
+                                    "level or under [run]")
+    top = {k: v for k, v in data.items() if k != "run"}
+    if "run" not in data:
+        return top
+    table = data["run"]
+    if not isinstance(table, dict):
+        raise ConfigError("config", f"{source}: `run` must be a table ([run]), got {table!r}")
+    both = sorted(set(top) & set(table))
+    if both:
+        raise ConfigError(both[0], f"given both at top level and under [run] in {source}; keep one")
+    return {**top, **table}
+
+
+def _is_value_list(key: str, value: Any) -> bool:
+    """A list that is a parameter's value (e.g. ``extraction_order``), not an array of tables."""
+    return isinstance(value, list) and not any(isinstance(v, dict) for v in value)
 
 
 def describe_range(name: str) -> str:
@@ -194,13 +273,29 @@ def describe_range(name: str) -> str:
         return desc
     left = "(" if lo_open else "["
     right = ")" if hi_open else "]"
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
+    lo_s = "-inf" if lo is None else _number(lo)
+    hi_s = "inf" if hi is None else _number(hi)
     if hi is None:
         rng = f"> {lo_s}" if lo_open else f">= {lo_s}"
     else:
         rng = f"in {left}{lo_s}, {hi_s}{right}"
     return f"must be {rng}" + (f" {unit}" if unit and unit != "-" else "")
+
+
+def _number(v: float | int) -> str:
+    """A range bound as a person writes it: integers in full (2^63 - 1, not 9.22337e+18)."""
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def describe_field(name: str) -> str:
+    """'tilt of the plane from the horizontal [deg]; default 20, in (0, 90) deg': the --help text of a field."""
+    field = RunConfig.model_fields[name]
+    default = field.default
+    shown = "none" if default is None else (_number(default) if isinstance(default, (int, float)) and
+                                             not isinstance(default, bool) else str(default))
+    rng = describe_range(name)
+    rng = "" if rng == field.description else "; " + rng.removeprefix("must be ")
+    return f"{field.description}; default {shown}{rng}"
 
 
 def _config_error(exc: ValidationError) -> ConfigError:

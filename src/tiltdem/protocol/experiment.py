@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time as wallclock
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +27,33 @@ from .. import __version__
 from ..config import RunConfig
 from ..engine import loop as L
 from ..engine.scene import Scene
+from ..errors import TiltdemError
 from ..geometry.lattice import Fence, fence_for, hexagonal_lattice
 from ..measure.contacts import scene_fields
 from ..measure.regime import classify, migration_ratio
 
 SUMMARY_KEYS = ("N0", "theta", "scale", "mu", "fence_height", "kn", "dt", "seed", "z0", "n_c", "z_c", "r_m",
-                "regime", "n_extractions", "steps", "sim_time", "wall_time", "version")
+                "n_at_r_m", "N_out_at_r_m", "regime", "stopped_by", "n_extractions", "steps", "sim_time", "wall_time",
+                "compile_time", "version")
+
+# why the extractions ended (summary["stopped_by"]); only "avalanche" and "empty" decide the regime
+STOPPED_BY = ("avalanche", "empty", "max_extractions", "order_exhausted", "interrupted", "failed")
+
+
+class ExtractionOrderError(TiltdemError, ValueError):
+    """An id of ``extraction_order`` is not inside the fence when its turn comes."""
+
+
+def warm_up_kernels(cfg: RunConfig) -> float:
+    """Compile (first run) or load from the disk cache every kernel a run of ``cfg`` uses, on a
+    throw-away 90-sphere scene of the same kind; returns the wall time it took [s]."""
+    t0 = wallclock.perf_counter()
+    scene, _ = build_scene(cfg.model_copy(update={"scale": 1, "extraction_order": None}))
+    scene.enable_trace(1, 4)
+    scene.run(steps=1)
+    scene_fields(scene, cfg.contact_threshold)
+    scene.kinetic_energy()
+    return wallclock.perf_counter() - t0
 
 
 def lattice_and_fence(cfg: RunConfig) -> tuple[np.ndarray, Fence]:
@@ -89,6 +111,7 @@ class Experiment:
         self.scene.enable_trace(self._trace_every, self._chunk // self._trace_every + 2)
         self._resume: dict[str, Any] | None = None  # set by ``Experiment.resume``
         self._wall_before = 0.0  # wall time spent before a resume [s]
+        self._compile_before = 0.0  # compile time spent before a resume [s]
         self.checkpoint_time = 0.0  # wall time spent writing checkpoints [s]
         self.checkpoints = 0
         self.resumes = 0
@@ -99,6 +122,11 @@ class Experiment:
         # frames every frame_interval of the last few intervals, written when the avalanche is seen
         self._frames: deque[list[dict[str, Any]]] = deque(maxlen=max(1, config.collapse_intervals))
         self._frames_n = -1
+        self.order_pos = 0  # next entry of config.extraction_order
+        self.stopped_by: str | None = None  # see STOPPED_BY
+        self.compile_time = 0.0  # wall time to compile or load the kernels [s]
+        self.runlog = None  # storage.runlog.RunLog while a run writes a folder
+        self.warnings: list[str] = []  # said before the run (e.g. by the CLI); go into run.log
 
     @staticmethod
     def _multiple(steps: int, of: int) -> int:
@@ -219,10 +247,10 @@ class Experiment:
     def run(self, out: str | Path | None = None, progress: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
         """Run the whole protocol; write the run folder ``out`` if given. Ctrl-C keeps what was done."""
         from ..storage.output import RunWriter
+        from ..storage.runlog import RunLog
 
         cfg = self.cfg
         self.progress = progress
-        self._t_wall0 = wallclock.perf_counter()
         if out is not None:
             if self._resume is not None:
                 header = (cfg.model_dump_json(), cfg.config_hash(), __version__)
@@ -230,8 +258,18 @@ class Experiment:
                                                fallback={"header": header, "rows": self.rows})
             else:
                 self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
+            self.runlog = RunLog(out, append=self._resume is not None)
+        self._log_header()
         try:
-            self._protocol()
+            shown = warnings.showwarning
+            with warnings.catch_warnings():
+                warnings.showwarning = self._logged_warning(shown)
+                self.compile_time = warm_up_kernels(cfg)
+                self.log(f"kernels ready in {self.compile_time:.1f} s (compiled on the first run, then loaded from "
+                         "the disk cache)")
+                self._t_wall0 = wallclock.perf_counter()
+                self._notify("ready", 0 if self._resume is None else int(self._resume["n"]))
+                self._protocol()
         except KeyboardInterrupt:
             self._finish("interrupted", None)
             raise
@@ -242,6 +280,38 @@ class Experiment:
         if self.writer is not None:  # a finished run needs no restart
             (self.writer.folder / "checkpoint.npz").unlink(missing_ok=True)
         return RunResult(self.rows, summary, Path(out) if out is not None else None, self.snapshots_kept)
+
+    # ------------------------------------------------------------------ run log and progress
+    def log(self, text: str) -> None:
+        """A line in run.log (at the current simulated time); nothing without a run folder."""
+        if self.runlog is not None:
+            self.runlog.write(text, self.scene.time)
+
+    def _logged_warning(self, shown: Callable[..., None]) -> Callable[..., None]:
+        """A ``warnings.showwarning`` that puts the warning into run.log and then shows it as ``shown`` does."""
+        def show(message, category, filename, lineno, file=None, line=None) -> None:
+            self.log(f"warning: {category.__name__}: {message}")
+            shown(message, category, filename, lineno, file, line)
+        return show
+
+    def _log_header(self) -> None:
+        cfg = self.cfg
+        if self._resume is not None:
+            self.log(f"resumed after extraction {self._resume['n']} (resume {self.resumes}), tiltdem {__version__}")
+        else:
+            changed = {k: v for k, v in cfg.model_dump(mode="json").items() if v != RunConfig.model_fields[k].default}
+            order = "extraction_order" if cfg.extraction_order is not None else f"seed {cfg.seed}"
+            self.log(f"tiltdem {__version__}: N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
+                     f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, {order}, "
+                     f"{'adaptive' if cfg.adaptive_interval else 'fixed'} interval, threads = {cfg.threads}\n"
+                     f"config hash {cfg.config_hash()}; not default: "
+                     + (", ".join(f"{k} = {v}" for k, v in changed.items() if k != "extraction_order") or "nothing"))
+        for text in self.warnings:
+            self.log(f"warning: {text}")
+
+    def _notify(self, stage: str, n: int) -> None:
+        if self.progress is not None:
+            self.progress({"t": self.scene.time, "n": n, "stage": stage, "step": self.scene.step})
 
     def _protocol(self) -> None:
         cfg = self.cfg
@@ -255,10 +325,12 @@ class Experiment:
         inside = self.inside_ids()
         self.z_settle = float(z[inside].mean()) if inside.size else math.nan
         self.n_out_settle = int((sc.removed_reason == L.MIGRATED).sum())
+        self.log(f"settled: z = {self.z_settle:.3f}, {self.n_out_settle} spheres migrated")
         t_shake = sc.time
         sc.set_container_motion((cfg.shake_velocity, 0.0, 0.0), period=cfg.shake_period, start=t_shake,
                                 end=t_shake + cfg.shake_time)
         self._advance(cfg.shake_time, "shake", 0)
+        self.log(f"shaken: {int((sc.removed_reason == L.MIGRATED).sum())} spheres migrated so far")
         self._advance(cfg.rest_time, "rest", 0)
         self._add_row(self._measure(0, n0, 0, -1))
         self._maybe_checkpoint(0)
@@ -271,15 +343,51 @@ class Experiment:
         while not self._should_stop(n):
             candidates = self.inside_ids()
             if candidates.size == 0:
+                self.stopped_by = "empty"
+                break
+            chosen = self._next_sphere(n + 1, candidates)
+            if chosen is None:
+                self.stopped_by = "order_exhausted"
                 break
             n += 1
-            chosen = int(candidates[self.rng.integers(candidates.size)])
             step_start = sc.step
             sc.impose_velocity(chosen, (0.0, 0.0, cfg.extraction_speed), remove_above=cfg.radius + cfg.diameter)
             n_in = self.n_in_system()  # just after the extraction, without the extracted sphere
             self._advance(cfg.interval, "extract", n, adaptive=cfg.adaptive_interval)
             self._add_row(self._measure(n, n_in, step_start, chosen))
             self._maybe_checkpoint(n)
+
+    def _next_sphere(self, n: int, candidates: np.ndarray) -> int | None:
+        """The sphere of extraction n: a random one of ``candidates`` (the seeded stream), or the next
+        id of ``extraction_order`` (None when the order is used up). An id of the order that is not
+        inside is an ExtractionOrderError, or is skipped (``extraction_order_missing = "skip"``)."""
+        order = self.cfg.extraction_order
+        if order is None:
+            return int(candidates[self.rng.integers(candidates.size)])
+        while self.order_pos < len(order):
+            chosen = order[self.order_pos]
+            self.order_pos += 1
+            if chosen in candidates:
+                return int(chosen)
+            why = self._where_is(chosen)
+            if self.cfg.extraction_order_missing == "error":
+                raise ExtractionOrderError(f"extraction {n}: sphere {chosen} (entry {self.order_pos} of extraction_order) "
+                                           f"is not inside the fence: {why}. Use extraction_order_missing = 'skip' "
+                                           "to skip such ids")
+            self.log(f"extraction {n}: skipped sphere {chosen} (entry {self.order_pos} of extraction_order): {why}")
+        return None
+
+    def _where_is(self, i: int) -> str:
+        """Why sphere i is not a candidate for extraction, in words."""
+        sc = self.scene
+        reason = int(sc.removed_reason[i])
+        if reason == L.EXTRACTED or sc.imposed[i]:
+            return "it was extracted already"
+        if reason == L.MIGRATED:
+            return f"it migrated out of the box at t = {int(sc.removed_step[i]) * sc.dt:.3f} s"
+        if not sc.active[i]:
+            return "it was removed"
+        return "it lies outside the fence's footprint (sliding out)"
 
     # ------------------------------------------------------------------ checkpoints
     def _maybe_checkpoint(self, n: int) -> None:
@@ -295,12 +403,14 @@ class Experiment:
         meta = {"version": __version__, "config_hash": self.cfg.config_hash(), "config": self.cfg.model_dump(mode="json"),
                 "n": n, "step": self.scene.step, "rng": self.rng.bit_generator.state, "rows": self.rows,
                 "z_settle": self.z_settle, "n_out_settle": self.n_out_settle, "frames_n": self._frames_n,
-                "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0, "resumes": self.resumes}
+                "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0, "resumes": self.resumes,
+                "order_pos": self.order_pos, "compile_time": self._compile_before + self.compile_time}
         t0 = wallclock.perf_counter()
         path = write_checkpoint(self.writer.folder, self.scene.state(), meta, list(self._recent),
                                 [list(group) for group in self._frames])
         self.checkpoint_time += wallclock.perf_counter() - t0
         self.checkpoints += 1
+        self.log(f"checkpoint after extraction {n} ({wallclock.perf_counter() - t0:.2f} s)")
         return path
 
     @classmethod
@@ -334,6 +444,8 @@ class Experiment:
         exp._frames_n = meta["frames_n"]
         exp._wall_before = float(meta["wall_time"])
         exp.resumes = int(meta.get("resumes", 0)) + 1
+        exp.order_pos = int(meta.get("order_pos", 0))
+        exp._compile_before = float(meta.get("compile_time", 0.0))
         exp._resume = meta
         return exp
 
@@ -341,9 +453,18 @@ class Experiment:
         summary = self._summary(status, error)
         if self.writer is not None:
             self.writer.close(summary)
+        if self.runlog is not None:
+            self.log(f"{status}: {outcome_line(summary)}" + (f"\nerror: {error}" if error else ""))
+            self.runlog.close()
+            self.runlog = None
         return summary
 
     def _add_row(self, row: dict[str, Any]) -> None:
+        if self.runlog is not None:
+            z = "-" if not math.isfinite(row["z_mean"]) else f"{row['z_mean']:.3f}"
+            what = "initial state" if row["n"] == 0 else f"extraction {row['n']}: sphere {row['extracted_id']}"
+            lasted = "" if not self.rows else f", interval {row['t'] - self.rows[-1]['t']:.3f} s"
+            self.log(f"{what}: N_in = {row['N_in']}, N_out = {row['N_out']}, r = {row['r']:.3f}, z = {z}{lasted}")
         self.rows.append(row)
         if self.writer is not None:
             self.writer.add_row(row)
@@ -368,10 +489,13 @@ class Experiment:
             self._recent.append(self._snapshot(n, "recent"))
 
     def _should_stop(self, n: int) -> bool:
+        """True when the extractions end after extraction n; sets ``stopped_by``."""
         cfg = self.cfg
-        if cfg.max_extractions is not None and n >= cfg.max_extractions:
-            return True
         if cfg.stop_after_avalanche and any(r["r"] > cfg.avalanche_threshold for r in self.rows):
+            self.stopped_by = "avalanche"
+            return True
+        if cfg.max_extractions is not None and n >= cfg.max_extractions:
+            self.stopped_by = "max_extractions"
             return True
         return False
 
@@ -381,15 +505,24 @@ class Experiment:
         out = classify([r["n"] for r in rows], [r["N_in"] for r in rows], [r["N_out"] for r in rows],
                        [r["z_mean"] for r in rows], cfg.avalanche_threshold,
                        self.z_settle if self.n_out_settle == 0 else None) if rows else None
+        stopped_by = self.stopped_by if status == "completed" else status
+        regime = out.regime if out else None
+        if regime == "none" and stopped_by != "empty":
+            regime = None  # undecided: spheres were left and none of the intervals so far was an avalanche
+        k_m = max(range(len(rows)), key=lambda k: rows[k]["r"]) if rows else None  # the first largest r
         summary = {
             "N0": cfg.n0, "theta": cfg.theta, "scale": cfg.scale, "mu": cfg.mu, "fence_height": cfg.fence_height,
             "kn": cfg.kn, "dt": cfg.dt, "seed": cfg.seed,
             "z0": rows[0]["z_mean"] if rows else None,
             "n_c": out.n_c if out else None, "z_c": out.z_c if out else None,
-            "r_m": out.r_m if out else None, "regime": out.regime if out else None,
+            "r_m": out.r_m if out else None,
+            "n_at_r_m": rows[k_m]["n"] if k_m is not None else None,
+            "N_out_at_r_m": rows[k_m]["N_out"] if k_m is not None else None,
+            "regime": regime, "stopped_by": stopped_by,
             "n_extractions": rows[-1]["n"] if rows else 0,
             "steps": self.scene.step, "sim_time": round(self.scene.time, 9),
-            "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0, "version": __version__,
+            "wall_time": self._wall_before + wallclock.perf_counter() - self._t_wall0,
+            "compile_time": self._compile_before + self.compile_time, "version": __version__,
             "n_s": out.n_s if out else None, "z_settle": self.z_settle,
             "N_out0": rows[0]["N_out"] if rows else None,
             "status": status, "error": error, "config_hash": cfg.config_hash(),
@@ -399,6 +532,27 @@ class Experiment:
             "config": cfg.model_dump(mode="json"),
         }
         return summary
+
+
+def outcome_line(s: dict[str, Any]) -> str:
+    """The one-line report of a run summary: regime (or why it is undecided), n_c, z_c, the largest
+    migration, times."""
+    def f3(x) -> str:
+        return "-" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+    if s.get("regime") is None:
+        why = {"max_extractions": "stopped by max_extractions", "order_exhausted": "extraction_order used up",
+               "interrupted": "interrupted", "failed": "failed"}.get(s.get("stopped_by"), "not finished")
+        head = f"regime = undecided ({why} after {s['n_extractions']} extractions, no avalanche so far)"
+    else:
+        head = f"regime = {s['regime']}, n_c = {'none' if s['n_c'] is None else s['n_c']}, " \
+               f"n_s = {'-' if s['n_s'] is None else s['n_s']}"
+    largest = ""
+    if s.get("regime") != "triggered" and s.get("regime") != "instant" and s.get("N_out_at_r_m"):
+        largest = f" (largest migration: {s['N_out_at_r_m']} spheres left after extraction {s['n_at_r_m']})"
+    return (f"{head}, z0 = {f3(s['z0'])}, z_c = {f3(s['z_c'])}, r_m = {f3(s['r_m'])}{largest}, "
+            f"extractions = {s['n_extractions']}, sim time = {s['sim_time']:.1f} s, wall time = {s['wall_time']:.1f} s"
+            + (f" (+ {s['compile_time']:.1f} s kernels)" if s.get("compile_time", 0) >= 5 else ""))
 
 
 def run_experiment(config: RunConfig, out: str | Path | None = None,

@@ -69,6 +69,34 @@ def check_writable(folder: Path) -> None:
         raise ConfigError("out", f"cannot write to {folder}: {exc.strerror or exc}") from None
 
 
+RUN_FILES = ("summary.json", "run.h5", "extractions.csv", "checkpoint.npz", "run.log")
+
+
+def run_folder_state(folder: Path) -> str:
+    """``"absent"`` (missing or empty), ``"run"`` (holds a run's files) or ``"other"`` (holds other files)."""
+    if not folder.is_dir():
+        return "absent" if not folder.exists() else "other"
+    if any((folder / name).exists() for name in RUN_FILES):
+        return "run"
+    return "other" if any(folder.iterdir()) else "absent"
+
+
+def clear_run_folder(folder: Path) -> None:
+    """Delete a run folder and everything in it (figures, movies, ParaView files too); refuses
+    (ConfigError) a folder that is not a run folder."""
+    import shutil
+
+    state = run_folder_state(folder)
+    if state == "other":
+        raise ConfigError("out", f"{folder} is not a run folder (no {', '.join(RUN_FILES)}): not clearing it; "
+                                 "choose another --out")
+    if state == "run":
+        try:
+            shutil.rmtree(folder)
+        except OSError as exc:
+            raise ConfigError("out", f"cannot clear {folder}: {exc.strerror or exc}") from None
+
+
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
