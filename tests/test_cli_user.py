@@ -346,3 +346,15 @@ def test_bad_order_files_are_refused(text, message, tmp_path, capsys):
     assert main(["run", "--extraction-order", str(order), "--out", str(tmp_path / "r"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("tiltdem: error: extraction_order:") and message in err
+
+
+def test_phases_count_undecided_runs_apart():
+    import pandas as pd
+
+    from tiltdem.sweeps.phases import phase_table
+
+    df = pd.DataFrame({"theta": [16, 16, 16, 18, 18], "W_d": 8, "mu": 0.7, "status": "done",
+                       "regime": ["none", None, None, None, None], "r_m": 0.1, "n_c": None, "z_c": None})
+    t = phase_table(df).set_index("theta")
+    assert t.loc[16, "regime"] == "none" and t.loc[16, "frac_undecided"] == pytest.approx(2 / 3)
+    assert t.loc[18, "regime"] == "undecided" and t.loc[18, "frac_none"] == 0.0
