@@ -53,7 +53,8 @@ def _parser() -> argparse.ArgumentParser:
         r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=_flag_help(name))
     r.add_argument("--extraction-order", metavar="FILE", default=None,
                    help="extract the spheres in this order instead of at random: one sphere id a line (ids as in "
-                        "run.h5 and extractions.csv's extracted_id); an id not inside at its turn is an error")
+                        "run.h5), or a run's extractions.csv (its extracted_id column); an id not inside at its "
+                        "turn is an error")
     r.add_argument("--resume", metavar="RUN", default=None,
                    help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit)")
     r.add_argument("--out", default=None,
@@ -161,11 +162,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def read_extraction_order(path: str) -> tuple[int, ...]:
-    """Sphere ids from a file, one a line (blank lines and # comments allowed); ConfigError if unreadable."""
+    """Sphere ids from a file, one a line (blank lines and # comments allowed), or from a run's
+    extractions.csv (its extracted_id column, less the initial row's -1); ConfigError if unreadable."""
     try:
         lines = Path(path).read_text().splitlines()
     except OSError as exc:
         raise ConfigError("extraction_order", f"cannot read {path}: {exc.strerror or exc}") from None
+    if lines and "extracted_id" in lines[0].split(","):
+        import csv
+
+        rows = csv.DictReader(lines)
+        return tuple(int(r["extracted_id"]) for r in rows if int(r["extracted_id"]) >= 0)
     ids = []
     for k, line in enumerate(lines, 1):
         text = line.split("#", 1)[0].strip()
