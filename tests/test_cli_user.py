@@ -358,3 +358,21 @@ def test_phases_count_undecided_runs_apart():
     t = phase_table(df).set_index("theta")
     assert t.loc[16, "regime"] == "none" and t.loc[16, "frac_undecided"] == pytest.approx(2 / 3)
     assert t.loc[18, "regime"] == "undecided" and t.loc[18, "frac_none"] == 0.0
+
+
+def test_every_command_and_argument_is_described():
+    """`tiltdem COMMAND --help` explains itself: a description per command, a help line per argument."""
+    import argparse
+
+    from tiltdem.cli import _parser
+
+    parser = _parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for name, p in sub.choices.items():
+        if not p.description:
+            missing.append(f"{name}: no description")
+        for action in p._actions:
+            if not isinstance(action, argparse._HelpAction) and not action.help:
+                missing.append(f"{name} {'/'.join(action.option_strings) or action.dest}: no help")
+    assert not missing, "\n".join(missing)

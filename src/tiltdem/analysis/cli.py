@@ -232,8 +232,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     fig("fig5", "Figure 5: z_mean vs n and vs n/N0 for several runs, with the model (eq. 5)", cmd_fig5, multi=True)
     fig("energy", "the kinetic-energy trace of a run, and around its collapse", cmd_energy)
 
-    f = sub.add_parser("fields", help="per-sphere z_i, E_i, psi6 and contact split at a snapshot, as CSV")
-    f.add_argument("run")
+    f = sub.add_parser("fields", help="per-sphere z_i, E_i, psi6 and contact split at a snapshot, as CSV",
+                       description="Per-sphere fields of one snapshot of a run, as CSV: z_i, E_i [J], psi6, and the "
+                                   "lateral contacts split into in-row, inter-row and fence contacts.")
+    f.add_argument("run", help="run folder written by `tiltdem run`")
     f.add_argument("--n", type=int, help="extraction number (default the last stored)")
     f.add_argument("--out", help="CSV path (default RUN/fields_nXXXXX.csv)")
     f.set_defaults(handler=cmd_fields)

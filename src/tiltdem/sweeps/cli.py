@@ -56,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     c = sub.add_parser("catalog", help="show a sweep's catalog", description="Counts and table of a sweep's runs.")
     c.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
-    c.add_argument("--status", choices=("pending", "running", "done", "failed"), default=None)
+    c.add_argument("--status", choices=("pending", "running", "done", "failed"), default=None,
+                   help="list only the runs with this status (default all)")
     c.add_argument("--csv", default=None, help="write the table as CSV here")
     c.set_defaults(handler=cmd_catalog)
 
