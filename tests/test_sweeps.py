@@ -346,7 +346,7 @@ def test_phases_figures_and_catalog_commands(reference, tmp_path, capsys):
     folder = reference["folder"]
     t = phase_table(Catalog(folder).frame())
     assert list(t["theta"]) == THETAS and (t["runs"] == 3).all()
-    fr = t[["frac_none", "frac_triggered", "frac_instant"]].sum(axis=1)
+    fr = t[["frac_none", "frac_triggered", "frac_instant", "frac_undecided"]].sum(axis=1)
     assert fr.to_numpy() == pytest.approx(1.0)
     assert main(["phases", str(folder)]) == 0
     assert "frac_triggered" in capsys.readouterr().out
