@@ -26,9 +26,21 @@ RC = {
     "lines.linewidth": 1.4,
 }
 
-# regime markers of the paper's Fig. 2: no avalanche (crosses), instant (triangles), triggered (circles)
+# regime markers of the paper's Fig. 2: no avalanche (crosses), instant (triangles), triggered (circles);
+# and tiltdem's "undecided" (diamonds): a run stopped (by max_extractions, or interrupted) before any
+# avalanche with spheres still to extract, whose regime is not known (regime null in its summary)
 REGIME_MARKERS = {"none": ("x", "tab:gray", "no avalanche"), "instant": ("^", "tab:red", "instant avalanche"),
-                  "triggered": ("o", "tab:blue", "avalanche")}
+                  "triggered": ("o", "tab:blue", "triggered avalanche"),
+                  "undecided": ("d", "tab:orange", "undecided (stopped first)")}
+UNDECIDED = "undecided"
+
+
+def regime_name(regime) -> str:
+    """The regime as the figures name it: "none", "instant", "triggered", or "undecided" for a null
+    regime (None, or NaN/None in a catalog frame)."""
+    if regime is None or (isinstance(regime, float) and regime != regime):
+        return UNDECIDED
+    return str(regime)
 
 
 def figure(*args, **kwargs):
