@@ -3,8 +3,10 @@
     tiltdem sweep sweeps/fig2b.toml [--workers 2] [--scheduler tcp://host:8786] [--out FOLDER]
     tiltdem catalog runs/fig2b [--status done] [--csv FILE]
     tiltdem phases runs/fig2b [--csv FILE]
-    tiltdem fig2 runs/fig2b runs/fig2c [--out figures/fig2.png] [--pdf]
+    tiltdem fig2 runs/fig2b runs/fig2c [--out F.png] [--pdf]   # -> runs/fig2b/figures/fig2.png
     tiltdem fig6 runs/fig6 ...   (fig7, fig8, fig9 alike)
+
+A catalog figure goes to the first sweep folder's figures/ folder unless --out says otherwise.
 
 Exit status: 0 ok, 1 when some runs failed, 2 bad input (one line naming the parameter), 130 Ctrl-C.
 """
@@ -73,15 +75,27 @@ def register(sub: argparse._SubParsersAction) -> None:
              "fig8": "Figure 8: z_c and n_c vs fence height h/d",
              "fig9": "Figure 9: z_c and n_c vs stiffness kn/(P d)"}
     for name, help_ in helps.items():
-        f = sub.add_parser(name, help=help_ + " (from sweep catalogs)", description=help_ + ".")
-        f.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
-        f.add_argument("--out", default=None, help=f"PNG to write (default figures/{name}.png)")
-        f.add_argument("--pdf", action="store_true", help="also write a PDF")
+        f = sub.add_parser(name, help=help_ + " (from sweep catalogs)",
+                           description=f"{help_}, from the done runs of one or more sweep catalogs (docs/sweeps.md). "
+                                       f"Written to FOLDER/figures/{name}.png of the first folder unless --out.")
+        f.add_argument("folders", nargs="+", help="sweep folders (or their catalog.sqlite files); the runs of all are drawn")
+        f.add_argument("--out", default=None,
+                       help=f"PNG to write (default FOLDER/figures/{name}.png, FOLDER the first sweep folder)")
+        f.add_argument("--pdf", action="store_true", help="also write a PDF beside the PNG (default: PNG only)")
         if name == "fig2":
-            f.add_argument("--panels", default="abc", help="which panels, e.g. 'b' or 'ab' (default abc)")
+            f.add_argument("--panels", default=None,
+                           help="which panels, e.g. 'b' or 'ab' (default: those the catalog has runs for: a and b "
+                                "with runs at --mu, c with two or more mu at W = --width d)")
             f.add_argument("--mu", type=float, default=0.7, help="mu of panels a and b (default 0.7)")
             f.add_argument("--width", type=float, default=24.0, help="W/d of panel c (default 24)")
         f.set_defaults(handler=cmd_figure, figure=name)
+
+
+def figure_out(folders, name: str) -> Path:
+    """Where a catalog figure goes by default: ``figures/<name>.png`` in the first sweep folder."""
+    from .catalog import catalog_path
+
+    return catalog_path(folders[0]).parent / "figures" / f"{name}.png"
 
 
 def _frames(folders):
@@ -176,11 +190,14 @@ def cmd_figure(args: argparse.Namespace) -> int:
         df = _frames(args.folders)
     except ConfigError as exc:
         return _fail(str(exc))
-    out = Path(args.out) if args.out else Path("figures") / f"{args.figure}.png"
-    if args.figure == "fig2":
-        written = figures.figure2(df, out, mu=args.mu, width_c=args.width, pdf=args.pdf, panels=args.panels)
-    else:
-        written = figures.FIGURES[args.figure](df, out, pdf=args.pdf)
+    out = Path(args.out) if args.out else figure_out(args.folders, args.figure)
+    try:
+        if args.figure == "fig2":
+            written = figures.figure2(df, out, mu=args.mu, width_c=args.width, pdf=args.pdf, panels=args.panels)
+        else:
+            written = figures.FIGURES[args.figure](df, out, pdf=args.pdf)
+    except figures.FigureDataError as exc:
+        return _fail(str(exc))
     done = int((df["status"] == "done").sum()) if not df.empty else 0
     print(f"{args.figure}: {done} done run(s) -> " + ", ".join(str(p) for p in written))
     return 0
