@@ -8,7 +8,8 @@
     tiltdem movie RUN [--colour z|E|random] [--fps 10]
     tiltdem export RUN --vtk [--frame world|plane]
 
-Figures go to RUN/figures/ unless --out says otherwise. Bad input: one line naming the problem, exit 2.
+Figures and movies go to RUN/figures/ (fig5: the first RUN's) unless --out says otherwise. Bad input:
+one line naming the problem, exit 2.
 """
 
 from __future__ import annotations
@@ -113,7 +114,7 @@ def cmd_fig5(args):
     from ..figures.runs import figure5
 
     runs = _open_runs(args.runs)
-    out = Path(args.out) if args.out else Path("figures") / "fig5.png"
+    out = _out(args, runs[0], "fig5")
     _print_written(figure5(runs, out, args.pdf))
     return 0
 
@@ -171,7 +172,7 @@ def cmd_movie(args):
     from ..figures.movie import write_movie
 
     run = _open_runs([args.run])[0]
-    out = Path(args.out) if args.out else Path(run.folder) / f"movie_{args.colour}.mp4"
+    out = _out(args, run, f"movie_{args.colour}", ".mp4")
     bar = None if args.quiet else _Bar("rendering")
     try:
         path = write_movie(run, out, colour=args.colour, fps=args.fps, width_px=args.width, progress=bar)
@@ -212,25 +213,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--zc-max", dest="zc_max", type=float, help="high end of the zc band")
     m.set_defaults(handler=cmd_model)
 
-    def fig(name, helptext, func, multi=False):
-        p = sub.add_parser(name, help=helptext, description=helptext)
+    def fig(name, helptext, func, description, multi=False):
+        p = sub.add_parser(name, help=helptext, description=f"{helptext}. {description}")
         if multi:
-            p.add_argument("runs", nargs="+", help="run folders")
+            p.add_argument("runs", nargs="+", help="run folders written by `tiltdem run` (one or more)")
+            where = "FIRST_RUN/figures"
         else:
             p.add_argument("run", help="run folder written by `tiltdem run`")
-        p.add_argument("--out", help="output PNG (default RUN/figures/NAME.png)")
-        p.add_argument("--pdf", action="store_true", help="also write a PDF beside the PNG")
+            where = "RUN/figures"
+        p.add_argument("--out", help=f"output PNG (default {where}/{name}.png)")
+        p.add_argument("--pdf", action="store_true", help="also write a PDF beside the PNG (default: PNG only)")
         p.set_defaults(handler=func)
         return p
 
-    fig("fig1", "Figure 1: tilted view, first and second extraction, the avalanche (a 90-sphere run)", cmd_fig1)
-    p3 = fig("fig3", "Figure 3: maps of z_i and E_i at chosen extraction numbers", cmd_fig3)
+    fig("fig1", "Figure 1: tilted view, first and second extraction, the avalanche (a 90-sphere run)", cmd_fig1,
+        "Spheres randomly coloured (the same colour per sphere in every panel), the extracted sphere ringed; "
+        "the title says how the run ended.")
+    p3 = fig("fig3", "Figure 3: maps of z_i and E_i at chosen extraction numbers", cmd_fig3,
+             "Top views coloured by the lateral contacts z_i and by the elastic energy E_i (log scale), with a "
+             "length scale and the downhill direction.")
     p3.add_argument("--n", type=int, nargs="+", help="extraction numbers (default 0 60 120 180 190 where reached, "
-                                                     "else five from 0 to n_c)")
-    p4 = fig("fig4", "Figure 4: consecutive frames of the collapse after the critical extraction", cmd_fig4)
+                                                     "else five from 0 to n_c or the last, with spheres left)")
+    p4 = fig("fig4", "Figure 4: consecutive frames of the collapse after the critical extraction", cmd_fig4,
+             "Frames at equal time steps up to the peak of the kinetic energy, each with its time after the start "
+             "of extraction n_s; needs a run with an avalanche.")
     p4.add_argument("--frames", type=int, default=6, help="number of frames (default 6)")
-    fig("fig5", "Figure 5: z_mean vs n and vs n/N0 for several runs, with the model (eq. 5)", cmd_fig5, multi=True)
-    fig("energy", "the kinetic-energy trace of a run, and around its collapse", cmd_energy)
+    fig("fig5", "Figure 5: z_mean vs n and vs n/N0 for several runs, with the model (eq. 5)", cmd_fig5,
+        "One curve per run, its end (n_c, no avalanche, undecided) in the legend; the model dashed, one curve "
+        "per N0 and z_0.", multi=True)
+    fig("energy", "the kinetic-energy trace of a run, and around its collapse", cmd_energy,
+        "Log scale floored at 1e-9 m g d (below it the pile is at rest); the collapse panel only with an "
+        "avalanche.")
 
     f = sub.add_parser("fields", help="per-sphere z_i, E_i, psi6 and contact split at a snapshot, as CSV")
     f.add_argument("run")
@@ -238,14 +251,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--out", help="CSV path (default RUN/fields_nXXXXX.csv)")
     f.set_defaults(handler=cmd_fields)
 
-    mv = sub.add_parser("movie", help="MP4 of the whole run (one frame per extraction, then the collapse)")
-    mv.add_argument("run")
+    mv = sub.add_parser("movie", help="MP4 of the whole run (one frame per extraction, then the collapse)",
+                        description="MP4 of the whole run: one frame per extraction (the state at the end of its "
+                                    "interval), then the stored collapse frames, coloured by z_i, E_i or at random.")
+    mv.add_argument("run", help="run folder written by `tiltdem run`")
     mv.add_argument("--colour", "--color", dest="colour", choices=("z", "E", "random"), default="z",
                     help="colour by z_i (default), E_i or a random colour per sphere")
     mv.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     mv.add_argument("--width", type=int, default=800, help="width in pixels (default 800)")
-    mv.add_argument("--out", help="MP4 path (default RUN/movie_COLOUR.mp4)")
-    mv.add_argument("--quiet", action="store_true", help="no progress bar")
+    mv.add_argument("--out", help="MP4 path (default RUN/figures/movie_COLOUR.mp4)")
+    mv.add_argument("--quiet", action="store_true", help="no progress bar (default: a progress bar)")
     mv.set_defaults(handler=cmd_movie)
 
     ex = sub.add_parser("export", help="ParaView export: PVD collection of VTU files")
