@@ -6,6 +6,7 @@ import numpy as np
 from matplotlib.collections import EllipseCollection, PatchCollection
 from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
 from matplotlib.patches import Rectangle
+from matplotlib.ticker import MaxNLocator
 
 from ..geometry.frame import box_corners, to_world
 from ..geometry.lattice import Fence
@@ -107,7 +108,10 @@ def tilted_view(ax, position: np.ndarray, ids: np.ndarray, fence: Fence, d: floa
     ax.set_ylim(fw[:, 1].min(), fw[:, 1].max())
     ax.set_zlim(fw[:, 2].min() - 1, fw[:, 2].max() + 1)
     ax.set_box_aspect((np.ptp(fw[:, 0]), np.ptp(fw[:, 1]), np.ptp(fw[:, 2]) + 2))
+    ax.xaxis.set_major_locator(MaxNLocator(4, integer=True))  # few ticks: the labels of a small box stay apart
+    ax.yaxis.set_major_locator(MaxNLocator(4, integer=True))
+    ax.set_zticks([])  # the height only shows the tilt (theta is in the title)
     ax.set_xlabel("x / d")
-    ax.set_ylabel("horizontal / d")
-    ax.set_zlabel("height / d")
+    ax.yaxis.set_rotate_label(False)  # level text: its box stays clear of the tick labels
+    ax.set_ylabel("horizontal / d", labelpad=22)
     ax.view_init(elev=22, azim=-60)
