@@ -130,11 +130,11 @@ def assert_readable(fig) -> None:
 @pytest.fixture
 def drawn(monkeypatch):
     """The figures the figure functions save, in order (each also written as usual)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     import tiltdem.figures.runs as runs_figures
     import tiltdem.sweeps.figures as sweep_figures
     from tiltdem.figures import style
-
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     figures = []
 
