@@ -121,8 +121,8 @@ def figure1(run: Run, out: str | Path, pdf: bool = False) -> list[Path]:
             ax.set_xlabel("x / d (across the slope)")
             ax.set_ylabel("y / d (up the slope)")
             ax.set_title(f"{label}\n{_title_state(run, st)}")
-        fig.suptitle(f"Figure 1: N0 = {cfg.n0} spheres, {deg(cfg.theta)}, seed {cfg.seed}: {outcome_text(run)}",
-                     y=1.04)
+        fig.suptitle(f"Figure 1: N0 = {cfg.n0} spheres, {deg(cfg.theta)}, seed {cfg.seed}\n{outcome_text(run)}",
+                     y=1.06)
     return save(fig, out, pdf)
 
 
@@ -217,7 +217,7 @@ def figure3(run: Run, out: str | Path, numbers: Sequence[int] | None = None, pdf
     numbers = list(numbers) if numbers else default_fig3_numbers(run)
     states = _states(run, numbers)
     title = (f"Figure 3: coordination number z_i and elastic energy E_i, N0 = {cfg.n0} (W = {8 * cfg.scale} d), "
-             f"{deg(cfg.theta)}, seed {cfg.seed}; {outcome_text(run)}")
+             f"{deg(cfg.theta)}, seed {cfg.seed}\n{outcome_text(run)}")
     return field_maps(run, states, title, out, pdf)
 
 
@@ -266,14 +266,14 @@ def run_label(run: Run) -> str:
 
 def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Path]:
     """Figure 5: (a) z_mean vs n for each run, with z_c starred, (b) vs n/N0; the model (eq. 5 from
-    the run's z_0) dashed in the run's colour, one curve for runs whose N0 and z_0 (to 0.01) agree."""
+    the run's z_0) dashed in the run's colour, one black curve for runs whose N0 and z_0 (to 0.01) agree."""
     from matplotlib.ticker import MaxNLocator
 
     if not runs:
         raise FigureError("give at least one run folder")
     fig, (ax_a, ax_b) = figure(1, 2, figsize=(10, 4.2), layout="constrained")
     z_low, z_high = [], []
-    models: dict[tuple[int, float], list] = {}  # (N0, z0 to 0.01) -> [colour, n_max, seeds]
+    models: dict[tuple[int, float], list] = {}  # (N0, z0 to 0.01) -> [colour, n_max]
     starred = False
     for k, run in enumerate(sorted(runs, key=lambda r: (r.n0, r.config.theta, r.config.seed))):
         tab = run.table
@@ -285,8 +285,8 @@ def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Pat
         ax_a.plot(n, z, "o-", ms=2.5, color=colour, label=label)
         ax_b.plot(n / cfg.n0, z, "o-", ms=2.5, color=colour)
         key = (cfg.n0, round(float(z[0]), 2))
-        if key in models:
-            models[key][1] = max(models[key][1], int(n.max()))
+        if key in models:  # shared by several runs: drawn once, in black
+            models[key] = ["k", max(models[key][1], int(n.max()))]
         else:
             models[key] = [colour, int(n.max())]
         before = z[: run.n_s] if run.n_s else z  # up to the collapse onset
