@@ -24,7 +24,8 @@ from .style import UNDECIDED, figure, regime_name, save
 PAPER_FIG3_N = (0, 60, 120, 180, 190)
 MIGRATION_NOTE = 0.2  # r_m above which a run without avalanche names its largest migration
 ENERGY_FLOOR = 1e-9  # the kinetic-energy axis starts at ENERGY_FLOOR m g d (below: the pile at rest, round-off)
-STOPS = {"max_extractions": "stopped at max_extractions", "interrupted": "interrupted", "failed": "failed"}
+STOPS = {"max_extractions": "stopped at max_extractions", "order_exhausted": "the extraction order ran out",
+         "interrupted": "interrupted", "failed": "failed"}
 
 
 class FigureError(ValueError):
