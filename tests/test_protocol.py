@@ -32,7 +32,9 @@ def test_run_folder(short_run):
     for key in SUMMARY_KEYS:
         assert key in summary
     assert summary["N0"] == 90 and summary["status"] == "completed"
-    assert summary["regime"] in ("none", "triggered", "instant")
+    # stopped by max_extractions: undecided unless one of the four intervals was an avalanche
+    assert summary["regime"] in (None, "triggered", "instant")
+    assert summary["stopped_by"] == ("max_extractions" if summary["regime"] is None else "avalanche")
     assert summary["n_extractions"] == 4
     assert summary["steps"] == round((0.2 + 0.2 + 0.1 + 4 * 0.25) / 4e-5)
     with open(out / "extractions.csv") as f:
@@ -68,7 +70,7 @@ def test_bookkeeping(short_run):
 def test_same_config_same_result(short_run):
     result, _ = short_run
     again = run_experiment(RunConfig.build(**SHORT))  # no run folder, hence no checkpoints
-    timing = ("wall_time", "checkpoints", "checkpoint_time")
+    timing = ("wall_time", "compile_time", "checkpoints", "checkpoint_time")
     strip = lambda s: {k: v for k, v in s.items() if k not in timing}  # noqa: E731
     assert strip(again.summary) == strip(result.summary)
     assert again.rows == result.rows

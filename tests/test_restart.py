@@ -47,7 +47,7 @@ def _same_run(a, b) -> None:
     """Two run folders hold the same results, bit for bit (wall time and resume count aside)."""
     sa, sb = (json.loads((f / "summary.json").read_text()) for f in (a, b))
     for key in sa:
-        if key not in ("wall_time", "resumes", "checkpoints", "checkpoint_time"):
+        if key not in ("wall_time", "compile_time", "resumes", "checkpoints", "checkpoint_time"):
             assert sa[key] == sb[key], key
     assert (a / "extractions.csv").read_text() == (b / "extractions.csv").read_text()
     with h5py.File(a / "run.h5") as ha, h5py.File(b / "run.h5") as hb:

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from tiltdem.cli import main
@@ -123,7 +124,7 @@ def test_tiny_sweep_on_a_local_two_worker_cluster(reference):
     assert r.counts == {"pending": 0, "running": 0, "done": 6, "failed": 0}
     df = Catalog(reference["folder"]).frame()
     assert len(df["worker"].unique()) == 2  # both workers ran something
-    assert set(df["regime"]) <= {"none", "triggered", "instant"}
+    assert set(df["regime"].dropna()) <= {"none", "triggered", "instant"}  # null: undecided
     assert (reference["folder"] / "sweep.toml").read_text() == reference["toml"].read_text()
 
 
@@ -149,8 +150,9 @@ def test_catalog_says_what_the_run_folders_say(reference):
         summary = json.loads((run / "summary.json").read_text())
         assert summary["status"] == "completed" and summary["config_hash"] == row["config_hash"]
         assert run_key(RunConfig(**summary["config"])) == row["hash"]
-        for key in ("theta", "seed", "N0", "regime", "n_extractions", "steps"):
+        for key in ("theta", "seed", "N0", "n_extractions", "steps"):
             assert summary[key] == row[key], key
+        assert summary["regime"] == row["regime"] or (summary["regime"] is None and pd.isna(row["regime"]))
         for key in ("z0", "r_m", "z_c", "n_c", "n_s"):
             a, b = summary[key], row[key]
             assert (a is None and b != b) or a == pytest.approx(b), key
