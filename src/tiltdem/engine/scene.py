@@ -23,8 +23,12 @@ import numpy as np
 from ..contact.parameters import ContactLaw
 from ..errors import NumericalInstability
 from . import loop as L
+from .forces import MU
 from .neighbors import default_skin
 from .passes import SLOT_SIZE
+
+# relative tolerance of the sliding test (Contacts.sliding): a cut spring equals the cap to rounding
+SLIDING_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -34,6 +38,10 @@ class Contacts:
     kind: 0 sphere-sphere, 1 sphere-floor, 2 sphere-plate. id1 is the first sphere (or the floor
     (-1) / plate index for walls, see ``kind``), id2 the sphere. overlap [m], normal (from 1 to 2),
     fn [N] normal force magnitude, ft [N] tangential force on body 2, both from the last step.
+    sliding: the contact slid at the last step, i.e. its stored tangential spring |F_s| was cut to
+    the Coulomb cap: fn > 0 and |F_s| >= (1 - ``SLIDING_RTOL``) mu fn (mu of the sphere or the wall
+    law). A sticking contact has |F_s| <= mu fn; its total ft adds the viscous shear and may exceed
+    mu fn, which is why the test is on the spring.
     """
 
     kind: np.ndarray
@@ -43,6 +51,7 @@ class Contacts:
     normal: np.ndarray
     fn: np.ndarray
     ft: np.ndarray
+    sliding: np.ndarray
 
     def __len__(self) -> int:
         return int(self.kind.shape[0])
@@ -404,12 +413,13 @@ class Scene:
             keep = (delta >= 0) & (self.active[i] == 1) & (self.active[j] == 1)
             k = np.flatnonzero(keep)
             rows.append((np.zeros(k.size, int), i[k], j[k], delta[k], d[k] / dist[k, None],
-                         self.pair_fn[k], self.pair_ft[k]))
+                         self.pair_fn[k], self.pair_ft[k], self._sliding(self.pair_fn[k], self.pair_shear[k], 0)))
         if self.counters[L.C_HAS_FLOOR]:
             delta = self.radius - (self.pos[:, 2] - self.floor_z[0])
             k = np.flatnonzero((delta >= 0) & (self.active == 1))
             nrm = np.tile([0.0, 0.0, 1.0], (k.size, 1))
-            rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, self.floor_fn[k], self.floor_ft[k]))
+            rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, self.floor_fn[k], self.floor_ft[k],
+                         self._sliding(self.floor_fn[k], self.floor_shear[k], 1)))
         for p in range(self.box_lo.shape[0]):
             closest = np.clip(self.pos, self.box_lo[p], self.box_hi[p])
             d = self.pos - closest
@@ -425,12 +435,18 @@ class Scene:
             delta = self.radius - dist
             k = np.flatnonzero((delta >= 0) & (self.active == 1))
             rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], normal[k],
-                         self.plate_fn[k, p], self.plate_ft[k, p]))
+                         self.plate_fn[k, p], self.plate_ft[k, p], self._sliding(self.plate_fn[k, p], self.plate_shear[k, p], 1)))
         if not rows:
             e = np.zeros(0)
-            return Contacts(e.astype(int), e.astype(int), e.astype(int), e, np.zeros((0, 3)), e, np.zeros((0, 3)))
+            return Contacts(e.astype(int), e.astype(int), e.astype(int), e, np.zeros((0, 3)), e, np.zeros((0, 3)),
+                            e.astype(bool))
         cols = list(zip(*rows))
         return Contacts(*(np.concatenate(c) for c in cols))
+
+    def _sliding(self, fn: np.ndarray, spring: np.ndarray, law: int) -> np.ndarray:
+        """Contacts.sliding for normal forces fn [N] and stored springs (n, 3) [N]; law 0 sphere, 1 wall."""
+        cap = self.coef[law, MU] * fn  # mu N
+        return (fn > 0) & (np.linalg.norm(spring, axis=1) >= (1.0 - SLIDING_RTOL) * cap)
 
 
 _SPHERE_ARRAYS = ("pos", "vel", "omega", "radius", "mass", "inertia", "active", "imposed", "remove_above",
