@@ -26,6 +26,23 @@ class RunFileError(Exception):
 
 
 @dataclass(frozen=True)
+class StateContacts:
+    """The touching contacts of a stored state, one row each (``storage.output``: ``contacts``)."""
+
+    kind: np.ndarray  # (M,) int8: 0 sphere-sphere, 1 floor, 2 fence plate
+    id1: np.ndarray  # (M,) first sphere's id; -1 for the floor, the plate index for the fence
+    id2: np.ndarray  # (M,) the (second) sphere's id
+    overlap: np.ndarray  # (M,) [m], >= 0
+    normal: np.ndarray  # (M, 3) unit normal from body 1 to the sphere, plane frame
+    fn: np.ndarray  # (M,) normal force magnitude [N]
+    ft: np.ndarray  # (M,) tangential force magnitude [N]
+    sliding: np.ndarray  # (M,) bool: tangential spring at the Coulomb cap (Scene.contacts)
+
+    def __len__(self) -> int:
+        return int(self.kind.shape[0])
+
+
+@dataclass(frozen=True)
 class State:
     """The spheres at one instant: a stored snapshot (end of interval n) or a collapse frame."""
 
@@ -39,6 +56,11 @@ class State:
     z: np.ndarray  # (N,) lateral contacts z_i
     E: np.ndarray  # (N,) elastic energy E_i [J]
     inside: np.ndarray | None = None  # (N,) centre within the footprint (snapshots only)
+    # None in run files written before these were stored (frames had no spin either)
+    spin: np.ndarray | None = None  # (N, 3) [rad/s]
+    force: np.ndarray | None = None  # (N, 3) [N] sum of the contact forces at the last step
+    torque: np.ndarray | None = None  # (N, 3) [N m] sum of the contact torques at the last step
+    contacts: StateContacts | None = None
 
     @property
     def speed(self) -> np.ndarray:
@@ -193,10 +215,18 @@ class Run:
 
     def _read_state(self, group, kind: str) -> State:
         """A stored snapshot or frame group as a State; RunFileError if it is damaged."""
+        def optional(key):
+            return group[key][()] if key in group else None
+
         try:
+            contacts = None
+            if "contacts" in group:
+                c = group["contacts"]
+                contacts = StateContacts(*(c[key][()] for key in StateContacts.__dataclass_fields__))
             return State(int(group.attrs["n"]), float(group.attrs["t"]), int(group.attrs["step"]), kind,
                          group["id"][()], group["position"][()], group["velocity"][()], group["z"][()],
-                         group["E"][()], group["inside"][()] if kind == "snapshot" else None)
+                         group["E"][()], group["inside"][()] if kind == "snapshot" else None,
+                         optional("spin"), optional("force"), optional("torque"), contacts)
         except (OSError, KeyError) as exc:
             raise RunFileError(f"{self.h5_path}: {kind} {group.name} is damaged ({exc})") from None
 

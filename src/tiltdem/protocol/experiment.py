@@ -157,7 +157,7 @@ class Experiment:
         sc.counters[L.C_TRACE_N] = 0
 
     def _record_frame(self, n: int) -> None:
-        """Keep a frame (id, position, velocity, z_i, E_i) in memory for the interval after extraction n."""
+        """Keep a frame (``_state``) in memory for the interval after extraction n."""
         if self.cfg.collapse_intervals == 0:
             return
         if n != self._frames_n:
@@ -196,18 +196,24 @@ class Experiment:
         return row
 
     def _state(self, n: int, z: np.ndarray, e: np.ndarray) -> dict[str, Any]:
-        """The spheres in the scene now (id, position, velocity, z_i, E_i), labelled with extraction n."""
+        """The spheres in the scene now, labelled with extraction n: id, position, velocity, spin,
+        z_i, E_i, the contact force [N] and torque [N m] of the last step, and the contacts
+        (``contact_*``: kind, id1, id2, overlap, normal, fn, ft = |f_t|, sliding; see Scene.contacts)."""
         sc = self.scene
         ids = sc.ids
+        c = sc.contacts()
         return {"n": n, "t": round(sc.time, 9), "step": sc.step, "id": ids.astype(np.int64),
-                "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(),
-                "z": z[ids].astype(np.int64), "E": e[ids].copy()}
+                "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(), "spin": sc.omega[ids].copy(),
+                "z": z[ids].astype(np.int64), "E": e[ids].copy(),
+                "force": sc.force[ids].copy(), "torque": sc.torque[ids].copy(),
+                "contact_kind": c.kind.astype(np.int8), "contact_id1": c.id1.astype(np.int64),
+                "contact_id2": c.id2.astype(np.int64), "contact_overlap": c.overlap, "contact_normal": c.normal,
+                "contact_fn": c.fn, "contact_ft": np.linalg.norm(c.ft, axis=1), "contact_sliding": c.sliding}
 
     def _snapshot(self, n: int, reason: str) -> dict[str, Any]:
-        """A stored state: ``_state`` with the spins and the inside flags, at the last measurement."""
+        """A stored state: ``_state`` with the inside flags, at the last measurement."""
         snap = self._state(n, *self._last_fields)
         snap["reason"] = reason
-        snap["spin"] = self.scene.omega[snap["id"]].copy()
         snap["inside"] = self.fence.inside(snap["position"])
         return snap
 

@@ -6,14 +6,24 @@ atomically (temporary file, then rename) at the end, or with ``status = "interru
 
 run.h5 layout:
 
-* attrs: ``config`` (JSON of every field), ``config_hash``, ``version``.
+* HDF5 1.10 format (``LIBVER``). attrs: ``config`` (JSON of every field), ``config_hash``, ``version``.
 * ``extractions/<column>``: one resizable 1-D dataset per table column (see ``COLUMNS``).
 * ``snapshots/n_00012``: ``id`` (int64), ``position`` (m), ``velocity`` (m/s), ``spin`` (rad/s),
-  ``z`` (lateral contacts), ``E`` (J), ``inside`` (bool); attrs ``n``, ``t`` (s), ``step``, ``reason``.
+  ``z`` (lateral contacts), ``E`` (J), ``inside`` (bool), ``force`` (N) and ``torque`` (N m): the sum
+  of the contact forces and torques on each sphere at the last step (gravity and damping not
+  included); attrs ``n``, ``t`` (s), ``step``, ``reason``; and the group ``contacts`` (below).
   The sphere count changes from snapshot to snapshot; ``id`` is stable across the run.
 * ``frames/f_000123``: frames every ``frame_interval`` of the ``collapse_intervals`` intervals up to
-  the avalanche (only written when there is one): ``id``, ``position``, ``velocity``, ``z``, ``E``;
-  attrs ``n`` (the extraction whose interval it is in), ``t``, ``step``.
+  the avalanche (only written when there is one): ``id``, ``position``, ``velocity``, ``spin``, ``z``,
+  ``E``, ``force``, ``torque`` and ``contacts``; attrs ``n`` (the extraction whose interval it is in),
+  ``t``, ``step``.
+* ``<snapshot or frame>/contacts``: every touching contact at that instant (overlap >= 0, as
+  ``Scene.contacts``), one row each: ``kind`` (int8: 0 sphere-sphere, 1 floor, 2 fence plate),
+  ``id1`` (the first sphere's id; -1 for the floor, the plate index 0-3 for the fence), ``id2`` (the
+  sphere's id), ``overlap`` (m), ``normal`` (from body 1 to the sphere, plane frame), ``fn`` and
+  ``ft`` (N: |normal| and |tangential| force of the last step), ``sliding`` (bool: the tangential
+  spring at the Coulomb cap, ``Scene.contacts``). Older run files lack ``force``, ``torque``, the
+  frames' ``spin`` and ``contacts``; the reader (``analysis.run``) gives None for them.
 * ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace.
 """
 
@@ -37,6 +47,14 @@ from ..errors import ConfigError
 COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",
            "F_floor", "F_fence", "step")
 INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
+# per-sphere arrays of a snapshot and a frame, and the columns of their ``contacts`` group
+SNAPSHOT_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside", "force", "torque")
+FRAME_KEYS = ("id", "position", "velocity", "spin", "z", "E", "force", "torque")
+CONTACT_KEYS = ("kind", "id1", "id2", "overlap", "normal", "fn", "ft", "sliding")
+# HDF5 1.10 object formats (readable by HDF5 >= 1.10, h5py >= 2.10): their compact chunk indexes
+# make a small dataset cost a few hundred bytes instead of ~2 kB, which with the contacts of every
+# snapshot and frame keeps run.h5 smaller than the earlier (1.8-format) file without them
+LIBVER = ("v110", "v110")
 
 
 @contextlib.contextmanager
@@ -100,7 +118,7 @@ class RunWriter:
         self._csv = csv.writer(self._csv_file)
         self._csv.writerow(COLUMNS)
         self._csv_file.flush()
-        self.h5 = h5py.File(self.folder / "run.h5", "w")
+        self.h5 = h5py.File(self.folder / "run.h5", "w", libver=LIBVER)
         self.h5.attrs["config"] = config_json
         self.h5.attrs["config_hash"] = config_hash
         self.h5.attrs["version"] = version
@@ -126,7 +144,7 @@ class RunWriter:
         check_writable(self.folder)
         (self.folder / "summary.json").unlink(missing_ok=True)
         try:
-            self.h5 = h5py.File(self.folder / "run.h5", "a")
+            self.h5 = h5py.File(self.folder / "run.h5", "a", libver=LIBVER)
             g = self.h5["extractions"]
             for name in ("snapshots", "frames", "trace"):
                 self.h5[name]
@@ -194,21 +212,13 @@ class RunWriter:
         g = self.h5["snapshots"]
         if name in g:
             return
-        s = g.create_group(name)
-        for key in ("id", "position", "velocity", "spin", "z", "E", "inside"):
-            s.create_dataset(key, data=snap[key], compression="gzip", compression_opts=4)
-        for key in ("n", "t", "step", "reason"):
-            s.attrs[key] = snap[key]
+        _write_state(g.create_group(name), snap, SNAPSHOT_KEYS, ("n", "t", "step", "reason"))
         self.h5.flush()
 
     @deferred_interrupt()
     def add_frame(self, frame: dict[str, Any]) -> None:
         g = self.h5["frames"]
-        s = g.create_group(f"f_{len(g):06d}")
-        for key in ("id", "position", "velocity", "z", "E"):
-            s.create_dataset(key, data=frame[key], compression="gzip", compression_opts=4)
-        for key in ("n", "t", "step"):
-            s.attrs[key] = frame[key]
+        _write_state(g.create_group(f"f_{len(g):06d}"), frame, FRAME_KEYS, ("n", "t", "step"))
         self.h5.flush()
 
     def close(self, summary: dict[str, Any]) -> None:
@@ -218,6 +228,20 @@ class RunWriter:
         finally:
             self._csv_file.close()
             write_json_atomic(self.folder / "summary.json", summary)
+
+
+def _write_state(group, state: dict[str, Any], keys: tuple[str, ...], attrs: tuple[str, ...]) -> None:
+    """A snapshot or frame: the sphere arrays ``keys`` (those present), attrs, and ``contacts``
+    from the ``contact_*`` arrays (if the state has them)."""
+    for key in keys:
+        if key in state:
+            group.create_dataset(key, data=state[key], compression="gzip", compression_opts=4)
+    for key in attrs:
+        group.attrs[key] = state[key]
+    if "contact_kind" in state:
+        c = group.create_group("contacts")
+        for key in CONTACT_KEYS:
+            c.create_dataset(key, data=state["contact_" + key], compression="gzip", compression_opts=4, shuffle=True)
 
 
 def _fmt(v: Any) -> str:
