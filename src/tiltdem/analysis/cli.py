@@ -6,7 +6,7 @@
     tiltdem energy RUN                                   # kinetic-energy trace, whole run and collapse
     tiltdem fields RUN --n 0                             # per-sphere z_i, E_i, psi6, contact split (CSV)
     tiltdem movie RUN [--colour z|E|random] [--fps 10]
-    tiltdem export RUN --vtk [--frame world|plane]
+    tiltdem export RUN --vtk [--ascii] [--frame world|plane] [--no-frames]
 
 Figures go to RUN/figures/ unless --out says otherwise. Bad input: one line naming the problem, exit 2.
 """
@@ -192,11 +192,17 @@ def cmd_export(args):
     out = Path(args.out) if args.out else Path(run.folder) / "paraview"
     bar = None if args.quiet else _Bar("exporting")
     try:
-        pvd = export_run(run, out, frame=args.frame, include_frames=not args.no_frames, progress=bar)
+        done = export_run(run, out, frame=args.frame, include_frames=not args.no_frames, progress=bar,
+                          binary=not args.ascii)
     finally:
         if bar:
             bar.close()
-    print(f"wrote {pvd} (open it in ParaView; Glyph > Sphere, scale array 'radius', factor 2)")
+    if done.note:
+        print(f"note: {done.note}")
+    print(f"wrote {done.pvd} (spheres: Glyph > Sphere, scale array 'radius', factor 2)")
+    if done.contacts_pvd is not None:
+        print(f"wrote {done.contacts_pvd} (contacts as lines: Extract Surface, then Tube)")
+    print(f"wrote {done.walls}; {done.states} states, {done.bytes / 1e6:.1f} MB {'ASCII' if args.ascii else 'binary'}")
     return 0
 
 
@@ -248,9 +254,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     mv.add_argument("--quiet", action="store_true", help="no progress bar")
     mv.set_defaults(handler=cmd_movie)
 
-    ex = sub.add_parser("export", help="ParaView export: PVD collection of VTU files")
-    ex.add_argument("run")
+    ex = sub.add_parser("export", help="ParaView export: PVD collections of VTU files (spheres, contacts, walls)")
+    ex.add_argument("run", help="run folder written by `tiltdem run`")
     ex.add_argument("--vtk", action="store_true", help="write VTK XML (PVD + VTU)")
+    ex.add_argument("--ascii", action="store_true", help="ASCII data arrays (default: zlib-compressed binary, "
+                                                         "several times smaller)")
     ex.add_argument("--frame", choices=("world", "plane"), default="world",
                     help="world (z up, floor tilted; default) or plane frame coordinates")
     ex.add_argument("--no-frames", action="store_true", help="snapshots only, not the collapse frames")
