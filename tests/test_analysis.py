@@ -180,9 +180,9 @@ def test_paraview_export(avalanche_run, tmp_path):
     assert main(["export", str(avalanche_run), "--vtk", "--out", str(out), "--quiet"]) == 0
     run = Run(avalanche_run)
     root = ET.parse(out / "run.pvd").getroot()
-    datasets = root.findall("./Collection/DataSet")
-    files = [d.get("file") for d in datasets if d.get("part") == "0"]
-    assert len(files) == len(datasets) // 2 > run.summary["n_c"]
+    files = [d.get("file") for d in root.findall("./Collection/DataSet")]
+    assert len(files) > run.summary["n_c"]
+    assert (out / "contacts.pvd").exists()  # the contacts, beside (tests/test_paraview.py)
     first = meshio.read(out / files[0])
     assert first.points.shape == (90, 3)
     assert {"id", "radius", "z", "E", "velocity"} <= set(first.point_data)

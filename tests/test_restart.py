@@ -53,11 +53,13 @@ def _same_run(a, b) -> None:
     with h5py.File(a / "run.h5") as ha, h5py.File(b / "run.h5") as hb:
         assert sorted(ha["snapshots"]) == sorted(hb["snapshots"])
         for name in ha["snapshots"]:
-            for key in ("id", "position", "velocity", "spin", "z", "E"):
+            for key in ("id", "position", "velocity", "spin", "z", "E", "force", "torque", "contacts/fn",
+                        "contacts/id2", "contacts/sliding"):
                 np.testing.assert_array_equal(ha["snapshots"][name][key][()], hb["snapshots"][name][key][()])
         assert sorted(ha["frames"]) == sorted(hb["frames"])
         for name in ha["frames"]:
-            np.testing.assert_array_equal(ha["frames"][name]["position"][()], hb["frames"][name]["position"][()])
+            for key in ("position", "force", "contacts/ft"):
+                np.testing.assert_array_equal(ha["frames"][name][key][()], hb["frames"][name][key][()])
         for key in ("t", "E_kinetic", "N_active"):
             np.testing.assert_array_equal(ha["trace"][key][()], hb["trace"][key][()])
 

@@ -30,10 +30,10 @@ class StateContacts:
     """The touching contacts of a stored state, one row each (``storage.output``: ``contacts``)."""
 
     kind: np.ndarray  # (M,) int8: 0 sphere-sphere, 1 floor, 2 fence plate
-    id1: np.ndarray  # (M,) first sphere's id; -1 for the floor, the plate index for the fence
-    id2: np.ndarray  # (M,) the (second) sphere's id
+    id1: np.ndarray  # (M,) int32: first sphere's id; -1 for the floor, the plate index for the fence
+    id2: np.ndarray  # (M,) int32: the (second) sphere's id
     overlap: np.ndarray  # (M,) [m], >= 0
-    normal: np.ndarray  # (M, 3) unit normal from body 1 to the sphere, plane frame
+    normal: np.ndarray  # (M, 3) float32: unit normal from body 1 to the sphere, plane frame
     fn: np.ndarray  # (M,) normal force magnitude [N]
     ft: np.ndarray  # (M,) tangential force magnitude [N]
     sliding: np.ndarray  # (M,) bool: tangential spring at the Coulomb cap (Scene.contacts)

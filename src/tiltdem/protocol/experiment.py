@@ -198,7 +198,8 @@ class Experiment:
     def _state(self, n: int, z: np.ndarray, e: np.ndarray) -> dict[str, Any]:
         """The spheres in the scene now, labelled with extraction n: id, position, velocity, spin,
         z_i, E_i, the contact force [N] and torque [N m] of the last step, and the contacts
-        (``contact_*``: kind, id1, id2, overlap, normal, fn, ft = |f_t|, sliding; see Scene.contacts)."""
+        (``contact_*``: kind, id1, id2, overlap, normal, fn, ft = |f_t|, sliding; see Scene.contacts;
+        ids as int32 and the normal as float32, to keep the run file small)."""
         sc = self.scene
         ids = sc.ids
         c = sc.contacts()
@@ -206,8 +207,9 @@ class Experiment:
                 "position": sc.pos[ids].copy(), "velocity": sc.vel[ids].copy(), "spin": sc.omega[ids].copy(),
                 "z": z[ids].astype(np.int64), "E": e[ids].copy(),
                 "force": sc.force[ids].copy(), "torque": sc.torque[ids].copy(),
-                "contact_kind": c.kind.astype(np.int8), "contact_id1": c.id1.astype(np.int64),
-                "contact_id2": c.id2.astype(np.int64), "contact_overlap": c.overlap, "contact_normal": c.normal,
+                "contact_kind": c.kind.astype(np.int8), "contact_id1": c.id1.astype(np.int32),
+                "contact_id2": c.id2.astype(np.int32), "contact_overlap": c.overlap,
+                "contact_normal": c.normal.astype(np.float32),
                 "contact_fn": c.fn, "contact_ft": np.linalg.norm(c.ft, axis=1), "contact_sliding": c.sliding}
 
     def _snapshot(self, n: int, reason: str) -> dict[str, Any]:

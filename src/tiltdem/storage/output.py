@@ -6,7 +6,7 @@ atomically (temporary file, then rename) at the end, or with ``status = "interru
 
 run.h5 layout:
 
-* HDF5 1.10 format (``LIBVER``). attrs: ``config`` (JSON of every field), ``config_hash``, ``version``.
+* attrs: ``config`` (JSON of every field), ``config_hash``, ``version``.
 * ``extractions/<column>``: one resizable 1-D dataset per table column (see ``COLUMNS``).
 * ``snapshots/n_00012``: ``id`` (int64), ``position`` (m), ``velocity`` (m/s), ``spin`` (rad/s),
   ``z`` (lateral contacts), ``E`` (J), ``inside`` (bool), ``force`` (N) and ``torque`` (N m): the sum
@@ -19,8 +19,9 @@ run.h5 layout:
   ``t``, ``step``.
 * ``<snapshot or frame>/contacts``: every touching contact at that instant (overlap >= 0, as
   ``Scene.contacts``), one row each: ``kind`` (int8: 0 sphere-sphere, 1 floor, 2 fence plate),
-  ``id1`` (the first sphere's id; -1 for the floor, the plate index 0-3 for the fence), ``id2`` (the
-  sphere's id), ``overlap`` (m), ``normal`` (from body 1 to the sphere, plane frame), ``fn`` and
+  ``id1`` (int32: the first sphere's id; -1 for the floor, the plate index 0-3 for the fence), ``id2``
+  (int32: the sphere's id), ``overlap`` (m), ``normal`` (float32: from body 1 to the sphere, plane
+  frame), ``fn`` and
   ``ft`` (N: |normal| and |tangential| force of the last step), ``sliding`` (bool: the tangential
   spring at the Coulomb cap, ``Scene.contacts``). Older run files lack ``force``, ``torque``, the
   frames' ``spin`` and ``contacts``; the reader (``analysis.run``) gives None for them.
@@ -51,10 +52,11 @@ INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
 SNAPSHOT_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside", "force", "torque")
 FRAME_KEYS = ("id", "position", "velocity", "spin", "z", "E", "force", "torque")
 CONTACT_KEYS = ("kind", "id1", "id2", "overlap", "normal", "fn", "ft", "sliding")
-# HDF5 1.10 object formats (readable by HDF5 >= 1.10, h5py >= 2.10): their compact chunk indexes
-# make a small dataset cost a few hundred bytes instead of ~2 kB, which with the contacts of every
-# snapshot and frame keeps run.h5 smaller than the earlier (1.8-format) file without them
-LIBVER = ("v110", "v110")
+# a state's arrays below this size [bytes] are stored contiguous and uncompressed: a chunked
+# (compressed) dataset costs ~2 kB of index in HDF5's default format, more than gzip saves on a
+# small array (the HDF5 1.10 format's smaller indexes would need a file that a killed run leaves
+# unreadable); larger ones are chunked, gzip level 4 with the byte shuffle
+COMPRESS_FROM = 16384
 
 
 @contextlib.contextmanager
@@ -118,7 +120,7 @@ class RunWriter:
         self._csv = csv.writer(self._csv_file)
         self._csv.writerow(COLUMNS)
         self._csv_file.flush()
-        self.h5 = h5py.File(self.folder / "run.h5", "w", libver=LIBVER)
+        self.h5 = h5py.File(self.folder / "run.h5", "w")
         self.h5.attrs["config"] = config_json
         self.h5.attrs["config_hash"] = config_hash
         self.h5.attrs["version"] = version
@@ -144,7 +146,7 @@ class RunWriter:
         check_writable(self.folder)
         (self.folder / "summary.json").unlink(missing_ok=True)
         try:
-            self.h5 = h5py.File(self.folder / "run.h5", "a", libver=LIBVER)
+            self.h5 = h5py.File(self.folder / "run.h5", "a")
             g = self.h5["extractions"]
             for name in ("snapshots", "frames", "trace"):
                 self.h5[name]
@@ -235,13 +237,22 @@ def _write_state(group, state: dict[str, Any], keys: tuple[str, ...], attrs: tup
     from the ``contact_*`` arrays (if the state has them)."""
     for key in keys:
         if key in state:
-            group.create_dataset(key, data=state[key], compression="gzip", compression_opts=4)
+            _dataset(group, key, state[key])
     for key in attrs:
         group.attrs[key] = state[key]
     if "contact_kind" in state:
         c = group.create_group("contacts")
         for key in CONTACT_KEYS:
-            c.create_dataset(key, data=state["contact_" + key], compression="gzip", compression_opts=4, shuffle=True)
+            _dataset(c, key, state["contact_" + key])
+
+
+def _dataset(group, key: str, values: np.ndarray) -> None:
+    """One array of a state: compressed from ``COMPRESS_FROM`` bytes on, contiguous below."""
+    values = np.asarray(values)
+    if values.nbytes >= COMPRESS_FROM:
+        group.create_dataset(key, data=values, compression="gzip", compression_opts=4, shuffle=True)
+    else:
+        group.create_dataset(key, data=values)
 
 
 def _fmt(v: Any) -> str:

@@ -24,15 +24,18 @@ two sources, each with its own filter (Glyph, Tube). Coordinates and vectors are
 by default (z up, the floor tilted by theta about x), or in the plane frame. Run files written
 before the contacts were stored give spheres only (``VtkExport.note`` says so).
 
-The files are VTK XML UnstructuredGrid, version 1.0. Binary by default: every data array
-zlib-compressed (VTK's ``vtkZLibDataCompressor`` block layout: a UInt64 header [number of blocks,
-block size, size of the last partial block (0: full), compressed size of each block], then the
-blocks) in one raw ``AppendedData`` section. ``binary=False`` writes ASCII arrays instead. Written
-with numpy, zlib and the standard library only.
+The files are VTK XML UnstructuredGrid, version 1.0. Binary by default: every data array inline
+(``format="binary"``), zlib-compressed in VTK's ``vtkZLibDataCompressor`` layout (a UInt64 header
+[number of blocks, block size, size of the last partial block (0: full), compressed size of each
+block], then the blocks of at most 32 KiB), header and blocks each base64-encoded. Inline rather
+than a raw ``AppendedData`` section, which would save the base64 third but which meshio's reader
+mismatches (it rewrites the offsets as it goes); ParaView reads both. ``binary=False`` writes ASCII
+arrays instead. Written with numpy, zlib, base64 and the standard library only.
 """
 
 from __future__ import annotations
 
+import base64
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,31 +65,28 @@ def _as_vtk(values) -> tuple[np.ndarray, str]:
     return np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<")), _VTK_TYPES[key]
 
 
-def compressed_block(data: bytes) -> bytes:
-    """``data`` as VTK's zlib-compressed binary: the UInt64 header, then the compressed blocks."""
+def compressed_binary(data: bytes) -> str:
+    """``data`` as an inline zlib-compressed VTK array: the base64 of the UInt64 header [number of
+    blocks, block size, size of the last partial block (0: full), compressed size of each block],
+    then the base64 of the compressed blocks (encoded apart, as VTK writes them)."""
     blocks = [zlib.compress(data[k:k + BLOCK_SIZE]) for k in range(0, len(data), BLOCK_SIZE)]
     header = np.array([len(blocks), BLOCK_SIZE, len(data) % BLOCK_SIZE] + [len(b) for b in blocks], dtype="<u8")
-    return header.tobytes() + b"".join(blocks)
+    return base64.b64encode(header.tobytes()).decode() + base64.b64encode(b"".join(blocks)).decode()
 
 
 class _Writer:
-    """The XML of one VTU; in binary mode every array's data goes to the appended section."""
+    """The XML of one VTU, its arrays binary (inline, compressed) or ASCII."""
 
     def __init__(self, binary: bool):
         self.binary = binary
         self.parts: list[str] = []
-        self.appended: list[bytes] = []
-        self.offset = 0
 
     def array(self, name: str | None, values, components: int = 1, extra: str = "") -> None:
         a, vtype = _as_vtk(values)
         attr = (f" Name={quoteattr(name)}" if name else "") + extra
         head = f'<DataArray type="{vtype}"{attr} NumberOfComponents="{components}"'
         if self.binary:
-            block = compressed_block(a.tobytes())
-            self.parts.append(f'{head} format="appended" offset="{self.offset}"/>\n')
-            self.appended.append(block)
-            self.offset += len(block)
+            self.parts.append(f'{head} format="binary">\n{compressed_binary(a.tobytes())}\n</DataArray>\n')
             return
         if a.dtype.kind == "f":
             text = " ".join(repr(float(v)) for v in a.ravel())
@@ -100,14 +100,6 @@ class _Writer:
             values = np.asarray(values)
             self.array(name, values, 1 if values.ndim == 1 else values.shape[1])
         self.parts.append(f"</{tag}>\n")
-
-    def finish(self) -> bytes:
-        """The file: the XML so far, then (binary) the appended data, and the closing tag."""
-        text = "".join(self.parts).encode()
-        if self.binary:
-            # the newline after the data, as VTK writes it, is what meshio's reader looks for
-            text += b'<AppendedData encoding="raw">\n_' + b"".join(self.appended) + b"\n</AppendedData>\n"
-        return text + b"</VTKFile>\n"
 
 
 def write_vtu(path: Path, points: np.ndarray, types: np.ndarray, connectivity: np.ndarray, offsets: np.ndarray,
@@ -137,8 +129,8 @@ def write_vtu(path: Path, points: np.ndarray, types: np.ndarray, connectivity: n
     w.array("connectivity", np.asarray(connectivity, dtype=np.int64))
     w.array("offsets", np.asarray(offsets, dtype=np.int64))
     w.array("types", np.asarray(types, dtype=np.uint8))
-    w.parts.append("</Cells>\n</Piece>\n</UnstructuredGrid>\n")
-    data = w.finish()
+    w.parts.append("</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n")
+    data = "".join(w.parts).encode()
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(data)
     tmp.replace(path)
