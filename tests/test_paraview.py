@@ -214,6 +214,7 @@ def test_export_spheres_and_contacts(still, tmp_path, frame):
             for key in ("overlap", "fn", "ft"):
                 np.testing.assert_array_equal(cd[key], getattr(sc, key), err_msg=key)
             np.testing.assert_array_equal(cd["sliding"], sc.sliding.astype(np.uint8))
+            np.testing.assert_array_equal(_flat(c.point_data["fn"]), np.repeat(sc.fn, 2))  # for a Tube's radius
             ends = c.points[c.cells[0].data]  # (M, 2, 3)
             index = {int(s): k for k, s in enumerate(st.id)}
             np.testing.assert_array_equal(ends[:, 0], rot(st.position[[index[int(s)] for s in cd["id_i"]]]))

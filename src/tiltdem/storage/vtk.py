@@ -14,8 +14,8 @@
   Cell data: ``id_i`` (the sphere; the first of a pair), ``id_j`` (the second sphere, -1 for a
   wall), ``kind`` (0 sphere-sphere, 1 floor, 2 fence), ``plate`` (fence plate 0-3, else -1),
   ``overlap`` [m], ``fn`` and ``ft`` [N] (|normal| and |tangential| force), ``sliding`` (1 where the
-  tangential spring is at the Coulomb cap, see ``Scene.contacts``). The points are the sphere
-  centres followed by the wall contact points.
+  tangential spring is at the Coulomb cap, see ``Scene.contacts``). Every line has its own two
+  points, which carry ``fn`` and ``ft`` as point data too (for a Tube filter's radius).
 * ``walls.vtu`` once: the four fence plates as hexahedra and the floor as a quad (point data
   ``fence``: 1 fence, 0 floor).
 
@@ -148,25 +148,27 @@ def write_pvd(path: Path, entries: list[tuple[float, str]]) -> int:
     return len(text)
 
 
-def contact_lines(st, radius: float) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """For a State with contacts: (wall contact points (W, 3) [m], plane frame; line connectivity
-    (2M,) into [sphere centres..., wall points...]; cell data). The wall contact point is the point
-    of the wall nearest the centre: centre - (R - overlap) n."""
+def contact_lines(st, radius: float) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """For a State with contacts: (line ends (2M, 3) [m], plane frame: start and end of contact k
+    at 2k and 2k + 1; point data; cell data). A line starts at the sphere (the first of a pair) and
+    ends at the other sphere's centre, or at the point of the wall nearest the centre:
+    centre - (R - overlap) n."""
     c = st.contacts
-    index = np.full(int(st.id.max(initial=-1)) + 1, -1, dtype=np.int64)  # sphere id -> point
+    index = np.full(int(st.id.max(initial=-1)) + 1, -1, dtype=np.int64)  # sphere id -> row of the state
     index[st.id] = np.arange(len(st.id))
     wall = c.kind != KIND_SPHERE
     sphere_id = np.where(wall, c.id2, c.id1)  # id_i: the sphere, the first of a pair
     other_id = np.where(wall, -1, c.id2)
-    wall_points = st.position[index[c.id2[wall]]] - (radius - c.overlap[wall])[:, None] * c.normal[wall]
-    end = np.empty(len(c), dtype=np.int64)
-    end[~wall] = index[c.id2[~wall]]
-    end[wall] = len(st.id) + np.arange(wall_points.shape[0])
-    conn = np.column_stack([index[sphere_id], end]).ravel()
+    start = st.position[index[sphere_id]]
+    end = st.position[index[c.id2]]
+    end[wall] -= (radius - c.overlap[wall])[:, None] * c.normal[wall]
+    ends = np.stack([start, end], axis=1).reshape(-1, 3)
+    # each line has its own two points, so that point data can carry the contact's force to a Tube
+    point_data = {"fn": np.repeat(c.fn, 2), "ft": np.repeat(c.ft, 2)}
     cell_data = {"id_i": sphere_id.astype(np.int64), "id_j": other_id.astype(np.int64),
                  "kind": c.kind.astype(np.int8), "plate": np.where(c.kind == KIND_FENCE, c.id1, -1).astype(np.int8),
                  "overlap": c.overlap, "fn": c.fn, "ft": c.ft, "sliding": c.sliding.astype(np.uint8)}
-    return wall_points, conn, cell_data
+    return ends, point_data, cell_data
 
 
 @dataclass(frozen=True)
@@ -222,11 +224,11 @@ def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world",
                           np.arange(1, n_pts + 1), data, field_data=fields, binary=binary)
         spheres.append((st.t, name))
         if st.contacts is not None:
-            wall_points, conn, cell_data = contact_lines(st, cfg.radius)
+            ends, point_data, cell_data = contact_lines(st, cfg.radius)
             m = len(st.contacts)
             name = f"contacts_{k:05d}.vtu"
-            size += write_vtu(out / name, rot(np.vstack([st.position, wall_points])), np.full(m, VTK_LINE), conn,
-                              2 * np.arange(1, m + 1), {}, cell_data, fields, binary=binary)
+            size += write_vtu(out / name, rot(ends), np.full(m, VTK_LINE), np.arange(2 * m), 2 * np.arange(1, m + 1),
+                              point_data, cell_data, fields, binary=binary)
             contacts.append((st.t, name))
         if progress is not None:
             progress(k + 1, len(states))
