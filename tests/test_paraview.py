@@ -126,6 +126,7 @@ def _flat(values: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("binary", [True, False])
 def test_vtu_round_trip_through_meshio(tmp_path, binary):
+    """write_vtu keeps double precision unless asked (float32 is export_run's default, tested below)."""
     rng = np.random.default_rng(3)
     n = 5000  # the vectors (120 kB) span four zlib blocks
     points = rng.normal(size=(n, 3))
@@ -176,14 +177,23 @@ def _read_export(folder):
     return files("run.pvd"), files("contacts.pvd") if (folder / "contacts.pvd").exists() else []
 
 
-@pytest.mark.parametrize("frame", ["world", "plane"])
-def test_export_spheres_and_contacts(still, tmp_path, frame):
+@pytest.mark.parametrize("frame, float32", [("world", True), ("plane", True), ("world", False)])
+def test_export_spheres_and_contacts(still, tmp_path, frame, float32):
     _, out = still
     sizes = {}
+
+    def same(actual, expected, what=""):
+        """Bit for bit what was written: float arrays as float32 in a single-precision export."""
+        expected = np.asarray(expected)
+        if float32 and expected.dtype.kind == "f":
+            expected = expected.astype(np.float32)
+        assert actual.dtype.kind == expected.dtype.kind, what
+        np.testing.assert_array_equal(actual, expected, err_msg=what)
+
     for binary in (True, False):
         folder = tmp_path / ("bin" if binary else "ascii")
         with Run(out) as run:
-            done = export_run(run, folder, frame=frame, binary=binary)
+            done = export_run(run, folder, frame=frame, binary=binary, float32=float32)
             states = [run.snapshot(n) for n in run.snapshot_numbers]
             theta = run.config.theta
         assert done.note is None and done.contacts_pvd is not None
@@ -196,36 +206,36 @@ def test_export_spheres_and_contacts(still, tmp_path, frame):
 
         for st, sname, cname in zip(states, spheres, contacts):
             m = meshio.read(folder / sname)
-            np.testing.assert_array_equal(m.points, rot(st.position))
+            same(m.points, rot(st.position), "points")
+            assert m.points.dtype == (np.float32 if float32 else np.float64)
             pd = {k: _flat(v) for k, v in m.point_data.items()}
-            np.testing.assert_array_equal(pd["id"], st.id)
-            np.testing.assert_array_equal(pd["z"], st.z)
-            np.testing.assert_array_equal(pd["E"], st.E)
+            for key in ("id", "z", "E"):
+                same(pd[key], getattr(st, key), key)
             for key in ("velocity", "spin", "force", "torque"):
-                np.testing.assert_array_equal(pd[key], rot(getattr(st, key)), err_msg=key)
+                same(pd[key], rot(getattr(st, key)), key)
             c = meshio.read(folder / cname)
             sc = st.contacts
             cd = {k: _flat(v[0]) for k, v in c.cell_data.items()}
             wall = sc.kind != 0
-            np.testing.assert_array_equal(cd["id_i"], np.where(wall, sc.id2, sc.id1))
-            np.testing.assert_array_equal(cd["id_j"], np.where(wall, -1, sc.id2))
-            np.testing.assert_array_equal(cd["kind"], sc.kind)
-            np.testing.assert_array_equal(cd["plate"], np.where(sc.kind == 2, sc.id1, -1))
+            same(cd["id_i"], np.where(wall, sc.id2, sc.id1), "id_i")
+            same(cd["id_j"], np.where(wall, -1, sc.id2), "id_j")
+            same(cd["kind"], sc.kind, "kind")
+            same(cd["plate"], np.where(sc.kind == 2, sc.id1, -1), "plate")
             for key in ("overlap", "fn", "ft"):
-                np.testing.assert_array_equal(cd[key], getattr(sc, key), err_msg=key)
-            np.testing.assert_array_equal(cd["sliding"], sc.sliding.astype(np.uint8))
-            np.testing.assert_array_equal(_flat(c.point_data["fn"]), np.repeat(sc.fn, 2))  # for a Tube's radius
+                same(cd[key], getattr(sc, key), key)
+            same(cd["sliding"], sc.sliding.astype(np.uint8), "sliding")
+            same(_flat(c.point_data["fn"]), np.repeat(sc.fn, 2), "point fn")  # for a Tube's radius
             ends = c.points[c.cells[0].data]  # (M, 2, 3)
             index = {int(s): k for k, s in enumerate(st.id)}
-            np.testing.assert_array_equal(ends[:, 0], rot(st.position[[index[int(s)] for s in cd["id_i"]]]))
-            np.testing.assert_array_equal(ends[~wall, 1], rot(st.position[[index[int(s)] for s in sc.id2[~wall]]]))
-            # a wall line runs from the centre to the wall: length R - overlap, along the normal
-            # (stored as float32: its length is 1 to 1e-7)
-            length = np.linalg.norm(ends[wall, 1] - ends[wall, 0], axis=1)
-            np.testing.assert_allclose(length, RADIUS - sc.overlap[wall], rtol=1e-6)
+            same(ends[:, 0], rot(st.position[[index[int(s)] for s in cd["id_i"]]]), "line starts")
+            same(ends[~wall, 1], rot(st.position[[index[int(s)] for s in sc.id2[~wall]]]), "pair line ends")
+            # a wall line runs from the centre to the wall: length R - overlap, along the normal (stored
+            # as float32: its length is 1 to 1e-7; single-precision points add 3e-8 m, 2e-6 R)
+            length = np.linalg.norm(ends[wall, 1].astype(float) - ends[wall, 0], axis=1)
+            np.testing.assert_allclose(length, RADIUS - sc.overlap[wall], rtol=1e-5 if float32 else 1e-6)
             if frame == "plane":  # the floor contact points lie on the floor, z = 0 (to 1e-7 R)
                 np.testing.assert_allclose(ends[sc.kind == 1, 1, 2], 0.0, atol=1e-7 * RADIUS)
-    assert sizes[True] < 0.6 * sizes[False]
+    assert sizes[True] < 0.5 * sizes[False]
 
 
 def test_export_of_an_old_run_without_contacts(still, tmp_path, capsys):

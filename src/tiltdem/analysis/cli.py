@@ -6,7 +6,7 @@
     tiltdem energy RUN                                   # kinetic-energy trace, whole run and collapse
     tiltdem fields RUN --n 0                             # per-sphere z_i, E_i, psi6, contact split (CSV)
     tiltdem movie RUN [--colour z|E|random] [--fps 10]
-    tiltdem export RUN --vtk [--ascii] [--frame world|plane] [--no-frames]
+    tiltdem export RUN --vtk [--ascii] [--float64] [--frame world|plane] [--no-frames]
 
 Figures go to RUN/figures/ unless --out says otherwise. Bad input: one line naming the problem, exit 2.
 """
@@ -193,7 +193,7 @@ def cmd_export(args):
     bar = None if args.quiet else _Bar("exporting")
     try:
         done = export_run(run, out, frame=args.frame, include_frames=not args.no_frames, progress=bar,
-                          binary=not args.ascii)
+                          binary=not args.ascii, float32=not args.float64)
     finally:
         if bar:
             bar.close()
@@ -202,7 +202,8 @@ def cmd_export(args):
     print(f"wrote {done.pvd} (spheres: Glyph > Sphere, scale array 'radius', factor 2)")
     if done.contacts_pvd is not None:
         print(f"wrote {done.contacts_pvd} (contacts as lines: Extract Surface, then Tube)")
-    print(f"wrote {done.walls}; {done.states} states, {done.bytes / 1e6:.1f} MB {'ASCII' if args.ascii else 'binary'}")
+    kind = f"{'ASCII' if args.ascii else 'binary'}, {'double' if args.float64 else 'single'} precision"
+    print(f"wrote {done.walls}; {done.states} states, {done.bytes / 1e6:.1f} MB ({kind})")
     return 0
 
 
@@ -258,7 +259,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     ex.add_argument("run", help="run folder written by `tiltdem run`")
     ex.add_argument("--vtk", action="store_true", help="write VTK XML (PVD + VTU)")
     ex.add_argument("--ascii", action="store_true", help="ASCII data arrays (default: zlib-compressed binary, "
-                                                         "several times smaller)")
+                                                         "3-4 times smaller)")
+    ex.add_argument("--float64", action="store_true", help="floats in double precision (up to twice the size; "
+                                                           "default single: 7 digits, as ParaView draws them)")
     ex.add_argument("--frame", choices=("world", "plane"), default="world",
                     help="world (z up, floor tilted; default) or plane frame coordinates")
     ex.add_argument("--no-frames", action="store_true", help="snapshots only, not the collapse frames")

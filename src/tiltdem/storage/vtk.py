@@ -30,7 +30,10 @@ The files are VTK XML UnstructuredGrid, version 1.0. Binary by default: every da
 block], then the blocks of at most 32 KiB), header and blocks each base64-encoded. Inline rather
 than a raw ``AppendedData`` section, which would save the base64 third but which meshio's reader
 mismatches (it rewrites the offsets as it goes); ParaView reads both. ``binary=False`` writes ASCII
-arrays instead. Written with numpy, zlib, base64 and the standard library only.
+arrays instead. ``export_run`` writes floats in single precision by default (7 significant digits,
+what ParaView renders with anyway: positions to 3e-8 m; half the size of double precision), or in
+double with ``float32=False``; the run file keeps double precision. Written with numpy, zlib,
+base64 and the standard library only.
 """
 
 from __future__ import annotations
@@ -75,20 +78,27 @@ def compressed_binary(data: bytes) -> str:
 
 
 class _Writer:
-    """The XML of one VTU, its arrays binary (inline, compressed) or ASCII."""
+    """The XML of one VTU, its arrays binary (inline, compressed) or ASCII; floats in double or,
+    with ``float32``, single precision."""
 
-    def __init__(self, binary: bool):
+    def __init__(self, binary: bool, float32: bool = False):
         self.binary = binary
+        self.float32 = float32
         self.parts: list[str] = []
 
     def array(self, name: str | None, values, components: int = 1, extra: str = "") -> None:
+        values = np.asarray(values)
+        if self.float32 and values.dtype.kind == "f":
+            values = values.astype(np.float32)
         a, vtype = _as_vtk(values)
         attr = (f" Name={quoteattr(name)}" if name else "") + extra
         head = f'<DataArray type="{vtype}"{attr} NumberOfComponents="{components}"'
         if self.binary:
             self.parts.append(f'{head} format="binary">\n{compressed_binary(a.tobytes())}\n</DataArray>\n')
             return
-        if a.dtype.kind == "f":
+        if a.dtype == np.float32:
+            text = " ".join(f"{float(v):.9g}" for v in a.ravel())  # 9 digits: the float32 back exactly
+        elif a.dtype.kind == "f":
             text = " ".join(repr(float(v)) for v in a.ravel())
         else:
             text = " ".join(str(int(v)) for v in a.ravel())
@@ -104,12 +114,13 @@ class _Writer:
 
 def write_vtu(path: Path, points: np.ndarray, types: np.ndarray, connectivity: np.ndarray, offsets: np.ndarray,
               point_data: dict[str, np.ndarray], cell_data: dict[str, np.ndarray] | None = None,
-              field_data: dict[str, float] | None = None, binary: bool = True) -> int:
+              field_data: dict[str, float] | None = None, binary: bool = True, float32: bool = False) -> int:
     """An UnstructuredGrid file: cell k has type ``types[k]`` and the points
     ``connectivity[offsets[k-1]:offsets[k]]`` (VTK's layout: ``offsets`` are the ends). Point and
-    cell data arrays of shape (n,) or (n, components). Returns the bytes written."""
+    cell data arrays of shape (n,) or (n, components); ``float32`` writes every float array (points
+    included) in single precision. Returns the bytes written."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    w = _Writer(binary)
+    w = _Writer(binary, float32)
     header = 'type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64"'
     if binary:
         header += ' compressor="vtkZLibDataCompressor"'
@@ -185,9 +196,11 @@ class VtkExport:
 
 
 def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world", include_frames: bool = True,
-               progress: Callable[[int, int], None] | None = None, binary: bool = True) -> VtkExport:
+               progress: Callable[[int, int], None] | None = None, binary: bool = True,
+               float32: bool = True) -> VtkExport:
     """Write ``out``/run.pvd, ``out``/contacts.pvd, ``out``/walls.vtu and one ``state_XXXXX.vtu`` and
-    ``contacts_XXXXX.vtu`` per snapshot (and collapse frame); binary (zlib) or ASCII."""
+    ``contacts_XXXXX.vtu`` per snapshot (and collapse frame); binary (zlib) or ASCII, floats in single
+    precision (``float32``, the default) or double."""
     from ..figures.movie import movie_states
 
     if frame not in ("world", "plane"):
@@ -207,8 +220,8 @@ def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world",
     types = np.array([VTK_HEXAHEDRON] * n_hex + [VTK_QUAD])
     offsets = np.append(8 * np.arange(1, n_hex + 1), 8 * n_hex + 4)
     part = np.array([1] * (8 * n_hex) + [0] * 4, dtype=np.int64)  # per point: 1 fence, 0 floor
-    size = write_vtu(out / "walls.vtu", rot(all_pts), types, np.arange(len(all_pts)), offsets, {"fence": part},
-                     binary=binary)
+    fmt = dict(binary=binary, float32=float32)
+    size = write_vtu(out / "walls.vtu", rot(all_pts), types, np.arange(len(all_pts)), offsets, {"fence": part}, **fmt)
 
     states = movie_states(run) if include_frames else [run.snapshot(n) for n in run.snapshot_numbers]
     spheres, contacts = [], []
@@ -221,14 +234,14 @@ def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world",
                 data[key] = rot(getattr(st, key))
         name = f"state_{k:05d}.vtu"
         size += write_vtu(out / name, rot(st.position), np.full(n_pts, VTK_VERTEX), np.arange(n_pts),
-                          np.arange(1, n_pts + 1), data, field_data=fields, binary=binary)
+                          np.arange(1, n_pts + 1), data, field_data=fields, **fmt)
         spheres.append((st.t, name))
         if st.contacts is not None:
             ends, point_data, cell_data = contact_lines(st, cfg.radius)
             m = len(st.contacts)
             name = f"contacts_{k:05d}.vtu"
             size += write_vtu(out / name, rot(ends), np.full(m, VTK_LINE), np.arange(2 * m), 2 * np.arange(1, m + 1),
-                              point_data, cell_data, fields, binary=binary)
+                              point_data, cell_data, fields, **fmt)
             contacts.append((st.t, name))
         if progress is not None:
             progress(k + 1, len(states))
