@@ -1,9 +1,10 @@
 """The contact network in snapshots and frames, and the ParaView export (binary and ASCII VTU) read back with meshio.
 
-Tolerances: what the writer stores is compared bit for bit (float64 through zlib, or ASCII through
-repr, is exact); overlaps recomputed from positions to 1e-12 relative, the rounding of a few float
-operations; wall contact points to 1e-6 relative, as the stored normal is float32; the sliding
-flag's own tolerance is SLIDING_RTOL = 1e-9.
+Tolerances: what the writer stores is compared bit for bit (float64 or float32 through zlib, or
+ASCII through repr or 9 digits, is exact; a single-precision export is compared with the float32 of
+the stored values); overlaps recomputed from positions to 1e-12 relative, the rounding of a few
+float operations; wall contact points to 1e-6 relative (1e-5 with single-precision points), as the
+stored normal is float32; the sliding flag's own tolerance is SLIDING_RTOL = 1e-9.
 """
 
 from __future__ import annotations
@@ -56,7 +57,9 @@ def test_sliding_flag_while_a_sphere_slides_then_rolls(law):
     c = sc.contacts()
     assert c.sliding.tolist() == [False]
     assert np.linalg.norm(c.ft[0]) < 0.1 * law.wall.mu * c.fn[0]  # rolling on a flat floor needs little friction
-    assert sc.velocities[0, 0] == pytest.approx(5 / 7 * v0, rel=1e-2)  # rolling speed after the sliding phase
+    # rolling speed after the sliding phase, 5/7 v0 for a rigid sphere; 1e-2 for what the soft contact's
+    # spring and damping take during the slip and the roll
+    assert sc.velocities[0, 0] == pytest.approx(5 / 7 * v0, rel=1e-2)
 
 
 # ---------------------------------------------------------------------- what a snapshot holds
