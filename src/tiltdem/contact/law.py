@@ -11,6 +11,9 @@ Small Numba functions of scalars only, inlined into the force kernels. They foll
    otherwise the viscous shear ct v_s is added (not stored), so the total may exceed mu N while the
    contact sticks.
 
+For the energy balance (``engine.energy``) ``viscoelastic_force_slip`` also returns the energy the
+Coulomb cap takes (the capped force times the slip); ``viscoelastic_force`` is the same law without it.
+
 Sign conventions: n is the unit normal from body 1 to body 2, v is the velocity of body 1 relative
 to body 2 at the contact point, v_n = n.v > 0 when approaching. The returned force acts on body 2;
 body 1 receives its opposite.
@@ -60,6 +63,15 @@ def viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz, kn, kt, cn,
     Returns (N, fsx, fsy, fsz, ftx, fty, ftz): the normal force magnitude [N], the new stored shear
     spring and the total tangential force (spring + viscous) on body 2 [N].
     """
+    fn, fsx, fsy, fsz, ftx, fty, ftz, _ = viscoelastic_force_slip(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
+                                                                  kn, kt, cn, ct, mu, dt)
+    return fn, fsx, fsy, fsz, ftx, fty, ftz
+
+
+@njit(inline="always", **KERNEL)
+def viscoelastic_force_slip(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz, kn, kt, cn, ct, mu, dt):
+    """``viscoelastic_force`` and, last, the energy [J] the Coulomb cap takes this step: the capped
+    spring force times the slip, mu N (|F_s trial| - mu N) / k_t (0 while the contact sticks)."""
     vn = nx * vx + ny * vy + nz * vz
     vsx = vx - vn * nx
     vsy = vy - vn * ny
@@ -73,9 +85,10 @@ def viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz, kn, kt, cn,
     cap = mu * fn
     fs2 = fsx * fsx + fsy * fsy + fsz * fsz
     if fs2 > cap * cap:
-        scale = cap / math.sqrt(fs2)
+        norm = math.sqrt(fs2)
+        scale = cap / norm
         fsx *= scale
         fsy *= scale
         fsz *= scale
-        return fn, fsx, fsy, fsz, fsx, fsy, fsz
-    return fn, fsx, fsy, fsz, fsx + ct * vsx, fsy + ct * vsy, fsz + ct * vsz
+        return fn, fsx, fsy, fsz, fsx, fsy, fsz, (cap * (norm - cap) / kt if kt > 0.0 else 0.0)
+    return fn, fsx, fsy, fsz, fsx + ct * vsx, fsy + ct * vsy, fsz + ct * vsz, 0.0

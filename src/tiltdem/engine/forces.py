@@ -27,10 +27,20 @@ import math
 
 from numba import njit
 
-from ..contact.law import rotate_shear, viscoelastic_force
+from ..contact.law import rotate_shear, viscoelastic_force_slip
 from ..numerics import KERNEL
 
 KN, KT, CN, CT, MU = 0, 1, 2, 3, 4
+# per-pair energy scratch (engine.energy): written by the pair pass
+EP_DELTA, EP_SLIP = 0, 1
+
+
+@njit(inline="always", **KERNEL)
+def spring_energy(fsx, fsy, fsz, kt):
+    """Energy [J] of a tangential spring holding force fs [N]: |fs|^2 / (2 kt) (0 if kt = 0)."""
+    if kt > 0.0:
+        return (fsx * fsx + fsy * fsy + fsz * fsz) / (2.0 * kt)
+    return 0.0
 
 
 @njit(inline="always", **KERNEL)
@@ -39,8 +49,9 @@ def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, w
     """One sphere-sphere contact (scalars only): d = x_j - x_i with |d|^2 = r2 <= (ri + rj)^2, the
     velocities and spins of both, the previous normal and the stored spring.
 
-    Returns (n (3), a1, a2, fn, new spring (3), total tangential force (3)): the force on body j is
-    fn n + ft, its opposite on i; the torques are -a1 (n x F) on i and a2 (n x F) on j.
+    Returns (n (3), a1, a2, fn, new spring (3), total tangential force (3), delta, slip): the force on
+    body j is fn n + ft, its opposite on i; the torques are -a1 (n x F) on i and a2 (n x F) on j;
+    delta [m] the overlap, slip [J] the energy the Coulomb cap took (for the energy balance).
     """
     dist = math.sqrt(r2)
     inv = 1.0 / dist
@@ -56,18 +67,20 @@ def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, w
     vz = (viz + a1 * (wix * ny - wiy * nx)) - (vjz + a2 * (wjx * ny - wjy * nx))
     wsum_n = nox * (wix + wjx) + noy * (wiy + wjy) + noz * (wiz + wjz)
     fsx, fsy, fsz = rotate_shear(fsx, fsy, fsz, nox, noy, noz, nx, ny, nz, wsum_n, dt)
-    fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
-                                                          kn, kt, cn, ct, mu, dt)
-    return nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz
+    fn, fsx, fsy, fsz, ftx, fty, ftz, slip = viscoelastic_force_slip(delta, nx, ny, nz, vx, vy, vz, fsx, fsy, fsz,
+                                                                     kn, kt, cn, ct, mu, dt)
+    return nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip
 
 
 @njit(**KERNEL)
 def pair_forces(pos, vel, omega, radius, force, torque,
-                pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt):
+                pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt, e_pair=None):
     """Add the sphere-sphere contact forces and torques of the pair list to force, torque.
 
     The list holds active spheres only (every removal triggers a rebuild). A fresh contact has a
-    zero spring and a zero previous normal, which the rotation leaves zero.
+    zero spring and a zero previous normal, which the rotation leaves zero. With ``e_pair`` (the
+    energy balance, ``engine.energy``) every pair also writes its overlap (-1 without contact) and
+    the energy its spring lost (Coulomb cap, or erased) to ``e_pair[k, EP_DELTA]``, ``[k, EP_SLIP]``.
     """
     kn = coef[0, KN]
     kt = coef[0, KT]
@@ -84,6 +97,9 @@ def pair_forces(pos, vel, omega, radius, force, torque,
         r2 = dx * dx + dy * dy + dz * dz
         if r2 > rsum * rsum:
             # no contact (delta < 0): the interaction, if there was one, is erased
+            if e_pair is not None:
+                e_pair[k, EP_DELTA] = -1.0
+                e_pair[k, EP_SLIP] = spring_energy(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2], kt)
             if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
                 for q in range(3):
                     pair_shear[k, q] = 0.0
@@ -91,11 +107,14 @@ def pair_forces(pos, vel, omega, radius, force, torque,
                     pair_ft[k, q] = 0.0
                 pair_fn[k] = 0.0
             continue
-        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz = sphere_pair_law(
+        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
             dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
             omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
             pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
             kn, kt, cn, ct, mu, dt)
+        if e_pair is not None:
+            e_pair[k, EP_DELTA] = delta
+            e_pair[k, EP_SLIP] = slip
         pair_shear[k, 0] = fsx
         pair_shear[k, 1] = fsy
         pair_shear[k, 2] = fsz
@@ -134,7 +153,8 @@ def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz
 
     Scalars only. n: normal from wall to sphere; arm: lever arm (branch c2 = -arm n); no: the previous
     normal (zero for a fresh contact); fs: the stored spring. Returns (fn, new spring (3), total
-    tangential force (3), force on the sphere (3), torque on the sphere (3)).
+    tangential force (3), force on the sphere (3), torque on the sphere (3), slip): slip [J] is the
+    energy the Coulomb cap took (for the energy balance).
     """
     # relative velocity: v_wall - (v + w x c2), with c2 = -arm n
     rvx = wvx - (vx - arm * (wy * nz - wz * ny))
@@ -142,8 +162,8 @@ def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz
     rvz = wvz - (vz - arm * (wx * ny - wy * nx))
     wsum_n = nox * wx + noy * wy + noz * wz
     fsx, fsy, fsz = rotate_shear(fsx, fsy, fsz, nox, noy, noz, nx, ny, nz, wsum_n, dt)
-    fn, fsx, fsy, fsz, ftx, fty, ftz = viscoelastic_force(delta, nx, ny, nz, rvx, rvy, rvz, fsx, fsy, fsz,
-                                                          kn, kt, cn, ct, mu, dt)
+    fn, fsx, fsy, fsz, ftx, fty, ftz, slip = viscoelastic_force_slip(delta, nx, ny, nz, rvx, rvy, rvz, fsx, fsy, fsz,
+                                                                     kn, kt, cn, ct, mu, dt)
     fx = fn * nx + ftx
     fy = fn * ny + fty
     fz = fn * nz + ftz
@@ -151,7 +171,7 @@ def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz
     tx = -arm * (ny * fz - nz * fy)
     ty = -arm * (nz * fx - nx * fz)
     tz = -arm * (nx * fy - ny * fx)
-    return fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz
+    return fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz, slip
 
 
 @njit(inline="always", **KERNEL)

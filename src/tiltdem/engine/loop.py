@@ -15,7 +15,10 @@ Array layout (all owned by ``engine.scene.Scene``):
 * ``motion`` (float64): container velocity amplitude (3) [m/s], period [s] (0 = constant velocity),
   start [s], end [s], floor moves with the container (0/1).
 * ``kill_box`` (float64): xmin, xmax, ymin, ymax [m], enabled (0/1).
-* ``trace`` (float64, (capacity, 3)): time [s], kinetic energy [J], active spheres.
+* ``trace`` (float64, (capacity, 3 + energy.N_COLUMNS)): time [s], kinetic energy [J], active
+  spheres, then the energy balance's terms (``energy.COLUMNS``; NaN unless the scene tracks energy).
+* ``energy`` (float64): the energy balance's accumulators (``engine.energy``, the ``E_*`` indices),
+  filled when ``counters[C_ENERGY]`` is set; ``e_pair``, ``e_sphere``, ``e_wall``, ``vbar``: its scratch.
 """
 
 from __future__ import annotations
@@ -26,14 +29,19 @@ import numpy as np
 from numba import njit
 
 from ..numerics import KERNEL
+from . import energy as EN
 from .forces import pair_forces
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
 from .passes import build_adjacency, build_candidate_start, pair_forces_split, sphere_pass_serial, sphere_pass_threaded
 from .removal import EXTRACTED, KEPT, MIGRATED, REMOVED_BY_USER  # noqa: F401 (re-exported)
 
 # counters
-C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR, C_SPLIT = range(11)
-N_COUNTERS = 11
+(C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR, C_SPLIT,
+ C_ENERGY) = range(12)
+N_COUNTERS = 12
+# trace columns: t, E_kinetic, N_active, then energy.COLUMNS
+TRACE_COLUMNS = ("t", "E_kinetic", "N_active") + EN.COLUMNS
+N_TRACE = len(TRACE_COLUMNS)
 # fparams
 F_DT, F_SKIN, F_CUNDALL, F_VMAX = range(4)
 N_FPARAMS = 4
@@ -100,11 +108,12 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
               tmp_i, tmp_j, tmp_shear, tmp_normal,
               floor_z, floor_shear, floor_fn, floor_ft,
               box_lo, box_hi, box_moves, box_disp, plate_shear, plate_normal, plate_fn, plate_ft,
-              cand_s, cand_p, trace, adj_start, slot, cand_start, contrib):
+              cand_s, cand_p, trace, adj_start, slot, cand_start, contrib, energy, e_pair, e_sphere, e_wall, vbar):
     """Advance the scene by ``n_steps`` steps. Returns the number of steps done.
 
     With ``counters[C_SPLIT]`` set, the passes run threaded (``engine.passes``: the same bits as the
-    serial step, for any number of threads)."""
+    serial step, for any number of threads). With ``counters[C_ENERGY]`` set, the passes' energy
+    builds also fill the energy balance (``engine.energy``); the trajectory is the same either way."""
     dt = fparams[F_DT]
     skin = fparams[F_SKIN]
     cundall = fparams[F_CUNDALL]
@@ -117,6 +126,7 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
     half_skin2 = (0.5 * skin) ** 2
     counters[C_STATUS] = OK
     split = counters[C_SPLIT] != 0
+    track = counters[C_ENERGY] != 0
     has_floor = counters[C_HAS_FLOOR] != 0
     # the lists may have been rebuilt outside the loop (Scene.refresh_neighbours)
     build_candidate_start(n, cand_s, counters[C_NCAND], cand_start)
@@ -150,18 +160,45 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
                        plate_fn, plate_ft, has_floor, floor_z[0], floor_vel, floor_shear, floor_fn, floor_ft, pos, vel,
                        omega, radius, mass, inertia, active, imposed, force, torque, gravity, coef, dt, cundall, vmax,
                        pos_at_build, remove_above, kill_box, removed_step, removed_reason, step + 1)
+        n_pairs = counters[C_NPAIRS]
+        # the energy pass's arguments (engine.energy), the same for both builds
+        energy_args = (n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia, imposed, force, torque, gravity,
+                       coef, dt, cundall, floor_vel, floor_fn, floor_shear, floor_ft, box_vel, plate_normal, plate_fn,
+                       plate_shear, plate_ft)
         if not split:  # serial: the pairs add straight into force, torque
             for i in range(n):
                 for q in range(3):
                     force[i, q] = 0.0
                     torque[i, q] = 0.0
-            pair_forces(pos, vel, omega, radius, force, torque,
-                        pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
-            bad, max_disp2, removed = sphere_pass_serial(n, False, *sphere_args)
+            if not track:
+                pair_forces(pos, vel, omega, radius, force, torque,
+                            pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt)
+                bad, max_disp2, removed = sphere_pass_serial(n, False, *sphere_args)
+            else:
+                pair_forces(pos, vel, omega, radius, force, torque,
+                            pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt, e_pair)
+                bad, max_disp2, removed = sphere_pass_serial(n, False, *sphere_args, e_sphere, e_wall, vbar)
+                EN.sphere_energy_serial(*energy_args)
+                EN.pair_energy_serial(n_pairs, pair_i, pair_j, pair_normal, pair_fn, pair_shear, pair_ft, radius, vbar,
+                                      coef[0, 0], dt, e_pair)
         else:  # threaded: pairs into their spheres' slots, then every sphere sums its own
-            pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, counters[C_NPAIRS], pair_shear, pair_normal,
-                              pair_fn, pair_ft, coef, dt, slot, contrib)
-            bad, max_disp2, removed = sphere_pass_threaded(n, True, *sphere_args)
+            if not track:
+                pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal,
+                                  pair_fn, pair_ft, coef, dt, slot, contrib)
+                bad, max_disp2, removed = sphere_pass_threaded(n, True, *sphere_args)
+            else:
+                pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal,
+                                  pair_fn, pair_ft, coef, dt, slot, contrib, e_pair)
+                bad, max_disp2, removed = sphere_pass_threaded(n, True, *sphere_args, e_sphere, e_wall, vbar)
+                EN.sphere_energy_threaded(*energy_args)
+                EN.pair_energy_threaded(n_pairs, pair_i, pair_j, pair_normal, pair_fn, pair_shear, pair_ft, radius,
+                                        vbar, coef[0, 0], dt, e_pair)
+        if track:  # serial sums in a fixed order: the same bits on any number of threads
+            EN.add_step_energy(energy, e_pair, n_pairs, e_sphere, n)
+            if removed:
+                EN.removal_energy(energy, step + 1, pos, vel, omega, radius, mass, inertia, active, removed_step,
+                                  gravity, dt, coef, pair_i, pair_j, n_pairs, pair_shear, has_floor, floor_z[0],
+                                  floor_shear, box_lo, box_hi, plate_shear)
         if bad >= 0:
             counters[C_STATUS] = UNSTABLE
             counters[C_BAD] = bad
@@ -192,5 +229,10 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
                     if active[i]:
                         na += 1
                 trace[m, 2] = na
+                if track:
+                    k_t, k_r, e_n, e_t, e_g = EN.state_energy(
+                        pos, vel, omega, radius, mass, inertia, active, gravity, dt, coef, pair_i, pair_j,
+                        counters[C_NPAIRS], pair_shear, has_floor, floor_z[0], floor_shear, box_lo, box_hi, plate_shear)
+                    EN.energy_row(trace[m], 3, energy, k_t, k_r, e_n, e_t, e_g)
                 counters[C_TRACE_N] = m + 1
     return n_steps

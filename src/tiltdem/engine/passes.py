@@ -27,7 +27,7 @@ from __future__ import annotations
 from numba import njit, prange
 
 from ..numerics import KERNEL, serial_and_threaded
-from .forces import CN, CT, KN, KT, MU, plate_geometry, sphere_pair_law, wall_law
+from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, plate_geometry, spring_energy, sphere_pair_law, wall_law
 from .integrate import leapfrog_sphere
 from .removal import KEPT, removal_reason
 
@@ -36,6 +36,12 @@ PARALLEL = dict(KERNEL, parallel=True)
 # slot layout: force on the sphere (3), lever arm a, n x F (3); torque = a (n x F)
 S_F, S_A, S_C = 0, 3, 4
 SLOT_SIZE = 7
+# per-sphere energy slots of a step (engine.energy), J: the sphere's wall contacts' elastic works,
+# dashpots and slip, the shake's work on them, the constraint's work (imposed), Cundall's loss
+# (engine.energy's sphere pass fills them); this pass writes ES_D_SLIDE, the floor's overlap
+# ES_FLOOR_DELTA (-1: no contact) and ES_SEEN = 1 for a sphere it advanced
+ES_W_EL_N, ES_D_N, ES_W_EL_T, ES_D_T, ES_D_SLIDE, ES_W_SHAKE, ES_W_EXTR, ES_D_CUNDALL, ES_FLOOR_DELTA, ES_SEEN = range(10)
+ES_SIZE = 10
 
 
 @njit(**KERNEL)
@@ -72,9 +78,9 @@ def build_candidate_start(n, cand_s, n_cand, cand_start):
 
 @njit(**PARALLEL)
 def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft,
-                      coef, dt, slot, contrib):
+                      coef, dt, slot, contrib, e_pair=None):
     """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
-    into a slot of each of its spheres."""
+    into a slot of each of its spheres. ``e_pair``: as in ``forces.pair_forces``."""
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]
@@ -91,6 +97,9 @@ def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_she
         rsum = radius[i] + radius[j]
         r2 = dx * dx + dy * dy + dz * dz
         if r2 > rsum * rsum:
+            if e_pair is not None:
+                e_pair[k, EP_DELTA] = -1.0
+                e_pair[k, EP_SLIP] = spring_energy(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2], kt)
             if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
                 for q in range(3):
                     pair_shear[k, q] = 0.0
@@ -101,11 +110,14 @@ def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_she
                 contrib[si, q] = 0.0
                 contrib[sj, q] = 0.0
             continue
-        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz = sphere_pair_law(
+        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
             dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
             omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
             pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
             kn, kt, cn, ct, mu, dt)
+        if e_pair is not None:
+            e_pair[k, EP_DELTA] = delta
+            e_pair[k, EP_SLIP] = slip
         pair_shear[k, 0] = fsx
         pair_shear[k, 1] = fsy
         pair_shear[k, 2] = fsz
@@ -140,13 +152,20 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
                  plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z, floor_vel, floor_shear,
                  floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
                  gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step,
-                 removed_reason, step1):
+                 removed_reason, step1, e_sphere=None, e_wall=None, vbar=None):
     """Every sphere: its forces (pair slots if ``gather``, else force/torque already hold the pairs'
     sums; then plates, floor), the leapfrog and the removal check.
 
     Returns (bad, max_disp2, removed): the first sphere whose speed is not finite or above ``vmax``
     [m/s] (-1 if none), the largest squared displacement [m^2] since ``pos_at_build``, and whether a
-    sphere was removed (recorded with step number ``step1``)."""
+    sphere was removed (recorded with step number ``step1``).
+
+    With ``e_sphere`` (the energy balance, ``engine.energy``), every sphere also records what the
+    energy pass after it needs: the slip loss of its wall contacts [J], their overlaps (floor:
+    ``e_sphere[s, ES_FLOOR_DELTA]``, plate p: ``e_wall[s, p]``; -1 without contact), that it was
+    advanced (ES_SEEN) and its v(n-1/2), w(n-1/2) in ``vbar``. Only stores of values the step has
+    anyway: no new use of any product the forces use, so the same fused multiply-adds and the same
+    bits as without (tested). Without it the pass compiles to the code it had before."""
     kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
     vmax2 = vmax * vmax
     use_box = kill_box[4] != 0.0
@@ -159,8 +178,16 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
             for q in range(3):
                 force[s, q] = 0.0
                 torque[s, q] = 0.0
+        if e_sphere is not None:
+            for q in range(ES_SIZE):
+                e_sphere[s, q] = 0.0
+            e_sphere[s, ES_FLOOR_DELTA] = -1.0
+            for p in range(e_wall.shape[1]):
+                e_wall[s, p] = -1.0
         if not active[s]:
             continue
+        if e_sphere is not None:
+            e_sphere[s, ES_SEEN] = 1.0
         if gather:
             for a in range(adj_start[s], adj_start[s + 1]):
                 for q in range(3):
@@ -173,6 +200,9 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
                                                         box_lo[p, 1], box_lo[p, 2], box_hi[p, 0], box_hi[p, 1], box_hi[p, 2])
             if not touching:  # the interaction, if there was one, is erased
                 if plate_normal[s, p, 0] != 0.0 or plate_normal[s, p, 1] != 0.0 or plate_normal[s, p, 2] != 0.0:
+                    if e_sphere is not None:
+                        e_sphere[s, ES_D_SLIDE] += spring_energy(plate_shear[s, p, 0], plate_shear[s, p, 1],
+                                                                 plate_shear[s, p, 2], kt)
                     plate_fn[s, p] = 0.0
                     for q in range(3):
                         plate_shear[s, p, q] = 0.0
@@ -180,7 +210,7 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
                         plate_ft[s, p, q] = 0.0
                 continue
             delta = radius[s] - dist
-            fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz = wall_law(
+            fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz, slip = wall_law(
                 nx, ny, nz, delta, radius[s] - 0.5 * delta, box_vel[p, 0], box_vel[p, 1], box_vel[p, 2],
                 plate_normal[s, p, 0], plate_normal[s, p, 1], plate_normal[s, p, 2],
                 plate_shear[s, p, 0], plate_shear[s, p, 1], plate_shear[s, p, 2], vel[s, 0], vel[s, 1], vel[s, 2],
@@ -201,17 +231,22 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
             plate_ft[s, p, 0] = ftx
             plate_ft[s, p, 1] = fty
             plate_ft[s, p, 2] = ftz
+            if e_sphere is not None:
+                e_wall[s, p] = delta
+                e_sphere[s, ES_D_SLIDE] += slip
         if has_floor:  # the plane z = floor_z with normal +z, which never turns (previous normal = +z)
             h = pos[s, 2] - floor_z
             delta = radius[s] - h
             if delta < 0.0:  # not touching: the spring is erased
+                if e_sphere is not None:
+                    e_sphere[s, ES_D_SLIDE] += spring_energy(floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], kt)
                 floor_fn[s] = 0.0
                 for q in range(3):
                     floor_shear[s, q] = 0.0
                     floor_ft[s, q] = 0.0
             else:
                 (floor_fn[s], floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], floor_ft[s, 0], floor_ft[s, 1],
-                 floor_ft[s, 2], fx, fy, fz, tx, ty, tz) = wall_law(
+                 floor_ft[s, 2], fx, fy, fz, tx, ty, tz, slip) = wall_law(
                     0.0, 0.0, 1.0, delta, h, floor_vel[0], floor_vel[1], floor_vel[2], 0.0, 0.0, 1.0,
                     floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], vel[s, 0], vel[s, 1], vel[s, 2],
                     omega[s, 0], omega[s, 1], omega[s, 2], kn, kt, cn, ct, mu, dt)
@@ -221,9 +256,16 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
                 torque[s, 0] += tx
                 torque[s, 1] += ty
                 torque[s, 2] += tz
+                if e_sphere is not None:
+                    e_sphere[s, ES_FLOOR_DELTA] = delta
+                    e_sphere[s, ES_D_SLIDE] += slip
         free = imposed[s] == 0
         inv_m = 1.0 / mass[s]
         inv_i = 1.0 / inertia[s]
+        if e_sphere is not None:
+            for q in range(3):
+                vbar[s, q] = vel[s, q]
+                vbar[s, 3 + q] = omega[s, q]
         for q in range(3):
             vel[s, q], omega[s, q], pos[s, q] = leapfrog_sphere(
                 free, pos[s, q], vel[s, q], omega[s, q], force[s, q], torque[s, q], inv_m, inv_i, gravity[q], dt, cundall)

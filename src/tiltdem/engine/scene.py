@@ -15,16 +15,19 @@ inactive. Everything is SI. Example, a head-on collision::
 
 from __future__ import annotations
 
+import contextlib
+import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
 from ..contact.parameters import ContactLaw
 from ..errors import NumericalInstability
+from . import energy as EN
 from . import loop as L
 from .neighbors import default_skin
-from .passes import SLOT_SIZE
+from .passes import ES_SIZE, SLOT_SIZE
 
 
 @dataclass(frozen=True)
@@ -56,12 +59,13 @@ class Scene:
     (0 = off); vmax [m/s]: a sphere faster than this stops the run as unstable; trace_every: record
     (t, kinetic energy, active count) every so many steps (0 = off); threads: Numba threads for the
     step (> 1 selects the threaded passes of ``engine.passes``, which give the same bits;
-    ``split_kernels`` forces the choice).
+    ``split_kernels`` forces the choice); energy_balance: keep the energy balance
+    (``engine.energy``, ``energy_terms()``; costs time, leaves the trajectory as it is).
     """
 
     def __init__(self, dt: float, gravity: Sequence[float], contact: ContactLaw, skin: float | None = None,
                  cundall: float = 0.0, vmax: float = 100.0, trace_every: int = 0, threads: int = 1,
-                 split_kernels: bool | None = None):
+                 split_kernels: bool | None = None, energy_balance: bool = False):
         self.contact = contact
         self.counters = np.zeros(L.N_COUNTERS, dtype=np.int64)
         self.threads = int(threads)
@@ -71,6 +75,8 @@ class Scene:
         self.counters[L.C_SPLIT] = int(self.threads > 1 if split_kernels is None else split_kernels)
         self.counters[L.C_REBUILD] = 1
         self.counters[L.C_TRACE_EVERY] = trace_every
+        self.counters[L.C_ENERGY] = int(bool(energy_balance))
+        self.energy = EN.new_accumulators()
         self.fparams = np.zeros(L.N_FPARAMS)
         self.fparams[L.F_DT] = dt
         self.fparams[L.F_CUNDALL] = cundall
@@ -88,7 +94,7 @@ class Scene:
         self.box_disp = np.zeros((0, 3))
         self._alloc_plate_state()
         self._alloc_pairs(0)
-        self.trace = np.zeros((0, 3))
+        self.trace = np.full((0, L.N_TRACE), np.nan)
 
     # ------------------------------------------------------------------ allocation
     def _alloc_spheres(self, n: int) -> None:
@@ -136,15 +142,20 @@ class Scene:
         self._alloc_scratch()
 
     # rebuilt by the loop from the lists whenever it needs them: not part of the state
-    SCRATCH = ("adj_start", "cand_start", "slot", "contrib")
+    SCRATCH = ("adj_start", "cand_start", "slot", "contrib", "e_pair", "e_sphere", "e_wall", "vbar")
 
     def _alloc_scratch(self) -> None:
-        """The passes' index and slot arrays (engine.passes), sized for the spheres and pair capacity."""
+        """The passes' index and slot arrays (engine.passes) and the energy balance's per-pair and
+        per-sphere terms (engine.energy), sized for the spheres and pair capacity."""
         n, capacity = self.pos.shape[0], self.pair_i.shape[0]
         self.adj_start = np.zeros(n + 1, dtype=np.int64)
         self.cand_start = np.zeros(n + 1, dtype=np.int64)
         self.slot = np.zeros((capacity, 2), dtype=np.int64)
         self.contrib = np.zeros((2 * capacity, SLOT_SIZE))
+        self.e_pair = np.zeros((capacity, EN.EP_SIZE))
+        self.e_sphere = np.zeros((n, ES_SIZE))
+        self.e_wall = np.zeros((n, self.box_lo.shape[0]))
+        self.vbar = np.zeros((n, 6))
 
     def _grow_pairs(self, needed: int) -> None:
         old = (self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft)
@@ -166,6 +177,11 @@ class Scene:
         if np.any(radius <= 0) or np.any(mass <= 0):
             raise ValueError("radius and mass must be positive")
         inertia = 0.4 * mass * radius**2 if inertia is None else np.broadcast_to(np.asarray(inertia, float), (k,))
+        with self._energy_from_outside("initial"):
+            return self._add_spheres(positions, radius, mass, velocities, spins, inertia)
+
+    def _add_spheres(self, positions, radius, mass, velocities, spins, inertia) -> np.ndarray:
+        k = positions.shape[0]
         n0 = self.pos.shape[0]
         old = {name: getattr(self, name) for name in _SPHERE_ARRAYS}
         self._alloc_spheres(n0 + k)
@@ -198,9 +214,10 @@ class Scene:
 
     def add_floor(self, z: float = 0.0, moves_with_container: bool = True) -> None:
         """An infinite floor plane at height z [m] with normal +z."""
-        self.counters[L.C_HAS_FLOOR] = 1
-        self.floor_z[0] = z
-        self.motion[6] = 1.0 if moves_with_container else 0.0
+        with self._energy_from_outside("initial"):
+            self.counters[L.C_HAS_FLOOR] = 1
+            self.floor_z[0] = z
+            self.motion[6] = 1.0 if moves_with_container else 0.0
 
     def add_plate(self, lo: Sequence[float], hi: Sequence[float], moves_with_container: bool = True) -> int:
         """An axis-aligned box plate from corner lo to corner hi [m]; returns its index."""
@@ -208,6 +225,11 @@ class Scene:
         hi_a = np.asarray(hi, dtype=np.float64).reshape(1, 3)
         if np.any(hi_a <= lo_a):
             raise ValueError("plate corners must satisfy lo < hi on every axis")
+        with self._energy_from_outside("initial"):
+            self._add_plate(lo_a, hi_a, moves_with_container)
+        return self.box_lo.shape[0] - 1
+
+    def _add_plate(self, lo_a: np.ndarray, hi_a: np.ndarray, moves_with_container: bool) -> None:
         old_plate = (self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft)
         self.box_lo = np.vstack([self.box_lo, lo_a])
         self.box_hi = np.vstack([self.box_hi, hi_a])
@@ -217,7 +239,7 @@ class Scene:
         self._alloc_plate_state()
         for new, o in zip((self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft), old_plate):
             new[:, :p_old] = o
-        return self.box_lo.shape[0] - 1
+        self._alloc_scratch()
 
     def set_container_motion(self, amplitude: Sequence[float], period: float = 0.0, start: float = 0.0,
                              end: float = np.inf) -> None:
@@ -236,9 +258,10 @@ class Scene:
         """Block all degrees of freedom of ``ids`` and move them at ``velocity`` [m/s] (spin set to 0);
         remove them once their centre is above ``remove_above`` [m]."""
         ids = np.atleast_1d(ids)
-        self.imposed[ids] = 1
-        self.vel[ids] = np.asarray(velocity, dtype=np.float64)
-        self.omega[ids] = 0.0
+        with self._energy_from_outside("extraction"):  # the jump of their kinetic energy is the constraint's work
+            self.imposed[ids] = 1
+            self.vel[ids] = np.asarray(velocity, dtype=np.float64)
+            self.omega[ids] = 0.0
         if remove_above is not None:
             self.remove_above[ids] = remove_above
 
@@ -246,7 +269,8 @@ class Scene:
         """Remove spheres now (their contacts are erased at the next step)."""
         ids = np.atleast_1d(ids)
         ids = ids[self.active[ids] == 1]
-        self.active[ids] = 0
+        with self._energy_from_outside("removed"):
+            self.active[ids] = 0
         self.removed_step[ids] = self.step
         self.removed_reason[ids] = L.REMOVED_BY_USER
         self.counters[L.C_REBUILD] = 1  # the lists must never hold removed spheres
@@ -281,10 +305,11 @@ class Scene:
         return self.step * self.dt
 
     def enable_trace(self, every: int, capacity: int) -> None:
-        """Record (t, kinetic energy, active count) every ``every`` steps, up to ``capacity`` rows."""
+        """Record (t, kinetic energy, active count, the energy balance's terms) every ``every``
+        steps, up to ``capacity`` rows (``loop.TRACE_COLUMNS``; the energy terms NaN unless tracked)."""
         self.counters[L.C_TRACE_EVERY] = every
         self.counters[L.C_TRACE_N] = 0
-        self.trace = np.zeros((capacity, 3))
+        self.trace = np.full((capacity, L.N_TRACE), np.nan)
 
     def run(self, time: float | None = None, steps: int | None = None, chunk: int = 0,
             callback: Callable[["Scene"], bool | None] | None = None) -> int:
@@ -317,6 +342,8 @@ class Scene:
         return total - remaining
 
     def _run_compiled(self, n_steps: int) -> int:
+        if self.counters[L.C_ENERGY] and math.isnan(self.energy[EN.E_INITIAL]):
+            self._start_energy()
         if self.counters[L.C_SPLIT]:
             import numba
 
@@ -330,7 +357,63 @@ class Scene:
             self.floor_z, self.floor_shear, self.floor_fn, self.floor_ft,
             self.box_lo, self.box_hi, self.box_moves, self.box_disp, self.plate_shear, self.plate_normal,
             self.plate_fn, self.plate_ft, self.cand_s, self.cand_p, self.trace, self.adj_start, self.slot,
-            self.cand_start, self.contrib)
+            self.cand_start, self.contrib, self.energy, self.e_pair, self.e_sphere, self.e_wall, self.vbar)
+
+    # ------------------------------------------------------------------ energy balance
+    @property
+    def tracks_energy(self) -> bool:
+        """Whether the loop keeps the energy balance (``energy_balance`` of the constructor)."""
+        return bool(self.counters[L.C_ENERGY])
+
+    def _state_energy(self) -> tuple[float, float, float, float, float]:
+        """(E_kin_trans, E_kin_rot, E_el_normal, E_el_tangential, E_grav) [J] now (engine.energy)."""
+        return EN.state_energy(self.pos, self.vel, self.omega, self.radius, self.mass, self.inertia, self.active,
+                               self.gravity, self.dt, self.coef, self.pair_i, self.pair_j, int(self.counters[L.C_NPAIRS]),
+                               self.pair_shear, bool(self.counters[L.C_HAS_FLOOR]), float(self.floor_z[0]),
+                               self.floor_shear, self.box_lo, self.box_hi, self.plate_shear)
+
+    def _start_energy(self) -> None:
+        """Start the balance here: zero works, the energy now as the initial energy."""
+        self.refresh_neighbours()  # the rebuild the first step would do, so that E_el counts every contact
+        k_t, k_r, e_n, e_t, e_g = self._state_energy()
+        self.energy[:] = 0.0
+        self.energy[EN.E_INITIAL] = k_t + k_r + e_n + e_t + e_g
+        self.energy[EN.E_INITIAL_KE_EL] = k_t + k_r + e_n + e_t
+        self.energy[EN.E_INITIAL_EL] = e_n + e_t
+
+    @contextlib.contextmanager
+    def _energy_from_outside(self, to: str) -> Iterator[None]:
+        """Book the change of the scene's energy that the block makes (spheres or walls added, a
+        velocity imposed, spheres removed from Python) to the balance term ``to``: "initial",
+        "extraction" or "removed". Nothing to book before the balance has started."""
+        if not (self.tracks_energy and not math.isnan(self.energy[EN.E_INITIAL])):
+            yield
+            return
+        before = self._state_energy()
+        yield
+        after = self._state_energy()
+        d_total = sum(after) - sum(before)
+        d_el = (after[2] + after[3]) - (before[2] + before[3])
+        if to == "initial":
+            self.energy[EN.E_INITIAL] += d_total
+            self.energy[EN.E_INITIAL_KE_EL] += d_total - (after[4] - before[4])
+            self.energy[EN.E_INITIAL_EL] += d_el
+        elif to == "extraction":
+            self.energy[EN.W_EXTRACTION] += d_total
+        elif to == "removed":
+            self.energy[EN.E_REMOVED] -= d_total
+            self.energy[EN.E_REMOVED_EL] -= d_el
+        else:
+            raise ValueError(f"unknown energy term {to!r}")
+
+    def energy_terms(self) -> dict[str, float]:
+        """The energy balance now (``engine.energy.COLUMNS``, J): state functions, cumulative works
+        and losses since the first step, the integrator's error, the residual and its scale. All NaN
+        for a scene that does not track energy (or has not run yet)."""
+        out = np.full(EN.N_COLUMNS, np.nan)
+        if self.tracks_energy and not math.isnan(self.energy[EN.E_INITIAL]):
+            EN.energy_row(out, 0, self.energy, *self._state_energy())
+        return dict(zip(EN.COLUMNS, out.tolist()))
 
     # ------------------------------------------------------------------ exact restarts
     def state(self) -> dict[str, np.ndarray]:
