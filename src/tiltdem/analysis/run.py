@@ -157,11 +157,15 @@ class Run:
 
     @cached_property
     def trace(self) -> pd.DataFrame:
-        """Kinetic-energy trace: t [s], E_kinetic [J], N_active."""
+        """The trace: t [s], E_kinetic [J], N_active, and for a run with ``energy_balance`` the
+        energy terms (``engine.energy.COLUMNS``, J), in that order. Older runs have the first three."""
         g = self._h5["trace"]
         cols = {c: g[c][()] for c in g}
         m = min((len(v) for v in cols.values()), default=0)
-        return pd.DataFrame({c: v[:m] for c, v in cols.items()})
+        from ..engine.loop import TRACE_COLUMNS
+
+        order = [c for c in TRACE_COLUMNS if c in cols] + [c for c in cols if c not in TRACE_COLUMNS]
+        return pd.DataFrame({c: cols[c][:m] for c in order})
 
     def trace_around_collapse(self, before: float = 3.0, after: float | None = None) -> pd.DataFrame:
         """The trace from ``before`` s ahead of the collapse onset (extraction n_s) to the end

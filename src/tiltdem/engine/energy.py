@@ -79,28 +79,28 @@ def new_accumulators():
 
 
 @njit(inline="always", **KERNEL)
-def wall_contact_power(nx, ny, nz, arm, fe, fn, fsx, fsy, fsz, ftx, fty, ftz, wvx, wvy, wvz, vbx, vby, vbz,
-                       wbx, wby, wbz):
+def wall_contact_power(nx, ny, nz, arm, fe, fn, fsx, fsy, fsz, ftx, fty, ftz, wn, wt, vbx, vby, vbz, wbx, wby, wbz):
     """One wall contact's powers [W]: (normal spring's on the bodies, normal dashpot's loss,
-    tangential spring's on the bodies, tangential dashpot's loss, the wall's work F . v_wall), with
-    u = v_wall - (vb + wb x c2), c2 = -arm n, the relative velocity of the law from the mid-step
-    motion; fe = kn delta, fn the normal force, fs the spring, ft the tangential force on the sphere."""
-    ux = wvx - vbx + arm * (wby * nz - wbz * ny)
-    uy = wvy - vby + arm * (wbz * nx - wbx * nz)
-    uz = wvz - vbz + arm * (wbx * ny - wby * nx)
-    un = nx * ux + ny * uy + nz * uz
-    shake = (fn * nx + ftx) * wvx + (fn * ny + fty) * wvy + (fn * nz + ftz) * wvz
+    tangential spring's on the bodies, tangential dashpot's loss, the wall's work). fe = kn delta, fn
+    the normal force, fs the spring, ft the tangential force on the sphere; u = v_wall - (vb + wb x c2),
+    c2 = -arm n, the law's relative velocity from the mid-step motion, with the wall's velocity
+    ``wn`` (3) for the normal parts and ``wt`` (3) for the tangential ones (see ``loop.wall_velocities``)."""
+    un = nx * (wn[0] - vbx) + ny * (wn[1] - vby) + nz * (wn[2] - vbz)  # w x n has no normal part
+    ux = wt[0] - vbx + arm * (wby * nz - wbz * ny)
+    uy = wt[1] - vby + arm * (wbz * nx - wbx * nz)
+    uz = wt[2] - vbz + arm * (wbx * ny - wby * nx)
+    shake = fn * (nx * wn[0] + ny * wn[1] + nz * wn[2]) + ftx * wt[0] + fty * wt[1] + ftz * wt[2]
     return (-fe * un, (fn - fe) * un, -(fsx * ux + fsy * uy + fsz * uz),
             (ftx - fsx) * ux + (fty - fsy) * uy + (ftz - fsz) * uz, shake)
 
 
 def _sphere_energy(n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia, imposed, force, torque, gravity,
-                   coef, dt, cundall, floor_vel, floor_fn, floor_shear, floor_ft, box_vel, plate_normal, plate_fn,
-                   plate_shear, plate_ft):
+                   coef, dt, cundall, wall_v, floor_fn, floor_shear, floor_ft, plate_normal, plate_fn, plate_shear,
+                   plate_ft):
     """After the sphere pass: every sphere it advanced gets its step terms (``ES_*`` columns of
-    ``e_sphere``) from what the pass stored (wall overlaps, v(n-1/2) in ``vbar``) and the contact
-    arrays; ``vbar`` becomes the mid-step velocity and spin vb, wb for the pairs' pass. A wall
-    contact's part F does F . vb + T . wb on the sphere, of which F . v_wall is the wall's work."""
+    ``e_sphere``) from what the pass stored (wall overlaps, v(n-1/2) in ``vbar``), the contact arrays
+    and the walls' velocities ``wall_v`` (``loop.wall_velocities``); ``vbar`` becomes the mid-step
+    velocity and spin vb, wb for the pairs' pass."""
     kn = coef[1, KN]
     for s in prange(n):
         if e_sphere[s, ES_SEEN] == 0.0:
@@ -116,8 +116,8 @@ def _sphere_energy(n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia,
         if delta >= 0.0:  # n = +z, lever arm h = R - delta
             a, b, c, d, e = wall_contact_power(0.0, 0.0, 1.0, radius[s] - delta, kn * delta, floor_fn[s],
                                                floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2],
-                                               floor_ft[s, 0], floor_ft[s, 1], floor_ft[s, 2], floor_vel[0],
-                                               floor_vel[1], floor_vel[2], vbx, vby, vbz, wbx, wby, wbz)
+                                               floor_ft[s, 0], floor_ft[s, 1], floor_ft[s, 2], wall_v[0, :3],
+                                               wall_v[0, 3:], vbx, vby, vbz, wbx, wby, wbz)
             w_el_n += a
             d_n += b
             w_el_t += c
@@ -130,8 +130,7 @@ def _sphere_energy(n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia,
                                                    radius[s] - 0.5 * delta, kn * delta, plate_fn[s, p],
                                                    plate_shear[s, p, 0], plate_shear[s, p, 1], plate_shear[s, p, 2],
                                                    plate_ft[s, p, 0], plate_ft[s, p, 1], plate_ft[s, p, 2],
-                                                   box_vel[p, 0], box_vel[p, 1], box_vel[p, 2],
-                                                   vbx, vby, vbz, wbx, wby, wbz)
+                                                   wall_v[1 + p, :3], wall_v[1 + p, 3:], vbx, vby, vbz, wbx, wby, wbz)
                 w_el_n += a
                 d_n += b
                 w_el_t += c

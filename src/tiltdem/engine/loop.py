@@ -62,6 +62,27 @@ def container_velocity(t, motion, out):
 
 
 @njit(**KERNEL)
+def wall_velocities(t, dt, motion, box_moves, wall_v):
+    """The walls' velocities [m/s] for the energy terms of the step at time t: row 0 the floor, row
+    1 + p plate p; columns 0-2 for the normal parts, (v(t - dt) + v(t))/2, columns 3-5 for the
+    tangential ones, (v(t) + v(t + dt))/2. A wall moves by dt v(t) after the step's forces, so the
+    overlap at step n sees the wall where v(t - dt) put it and the tangential spring, incremented
+    with v(t), where v(t) will put it: these are the mid-step velocities of either, which make the
+    springs' works match their energies as the spheres' vb do."""
+    before = np.zeros(3)
+    now = np.zeros(3)
+    after = np.zeros(3)
+    container_velocity(t - dt, motion, before)
+    container_velocity(t, motion, now)
+    container_velocity(t + dt, motion, after)
+    for r in range(wall_v.shape[0]):
+        moves = (motion[6] != 0.0) if r == 0 else (box_moves[r - 1] != 0)
+        for q in range(3):
+            wall_v[r, q] = 0.5 * (before[q] + now[q]) if moves else 0.0
+            wall_v[r, 3 + q] = 0.5 * (now[q] + after[q]) if moves else 0.0
+
+
+@njit(**KERNEL)
 def kinetic_energy(vel, omega, mass, inertia, active):
     """Translational plus rotational kinetic energy [J] of the active spheres."""
     e = 0.0
@@ -123,6 +144,7 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
     vc = np.zeros(3)
     floor_vel = np.zeros(3)
     box_vel = np.zeros((max(n_boxes, 1), 3))
+    wall_v = np.zeros((n_boxes + 1, 6))  # the walls' velocities for the energy terms (engine.energy)
     half_skin2 = (0.5 * skin) ** 2
     counters[C_STATUS] = OK
     split = counters[C_SPLIT] != 0
@@ -162,9 +184,11 @@ def run_steps(n_steps, counters, fparams, coef, gravity, motion, kill_box,
                        pos_at_build, remove_above, kill_box, removed_step, removed_reason, step + 1)
         n_pairs = counters[C_NPAIRS]
         # the energy pass's arguments (engine.energy), the same for both builds
+        if track:
+            wall_velocities(t, dt, motion, box_moves, wall_v)
         energy_args = (n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia, imposed, force, torque, gravity,
-                       coef, dt, cundall, floor_vel, floor_fn, floor_shear, floor_ft, box_vel, plate_normal, plate_fn,
-                       plate_shear, plate_ft)
+                       coef, dt, cundall, wall_v, floor_fn, floor_shear, floor_ft, plate_normal, plate_fn, plate_shear,
+                       plate_ft)
         if not split:  # serial: the pairs add straight into force, torque
             for i in range(n):
                 for q in range(3):

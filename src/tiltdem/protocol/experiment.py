@@ -48,7 +48,7 @@ def build_scene(cfg: RunConfig) -> tuple[Scene, Fence]:
     d = cfg.diameter
     lattice, fence = lattice_and_fence(cfg)
     scene = Scene(dt=cfg.dt, gravity=cfg.gravity_vector(), contact=cfg.contact_law(), skin=cfg.skin * d,
-                  cundall=cfg.cundall_damping, vmax=cfg.vmax, threads=cfg.threads)
+                  cundall=cfg.cundall_damping, vmax=cfg.vmax, threads=cfg.threads, energy_balance=cfg.energy_balance)
     scene.add_spheres(lattice, radius=cfg.radius, mass=cfg.mass)
     scene.add_floor(0.0, moves_with_container=True)
     for lo, hi in fence.plates():
@@ -149,11 +149,12 @@ class Experiment:
         self._flush_trace()
 
     def _flush_trace(self) -> None:
-        """Move the loop's kinetic-energy trace buffer to the run file."""
+        """Move the loop's trace buffer to the run file: (t, E_kinetic, N_active), and the energy
+        balance's terms when the scene keeps it (``loop.TRACE_COLUMNS``)."""
         sc = self.scene
         m = int(sc.counters[L.C_TRACE_N])
         if self.writer is not None and m:
-            self.writer.add_trace(sc.trace[:m].copy())
+            self.writer.add_trace(sc.trace[:m, :(L.N_TRACE if sc.tracks_energy else 3)].copy())
         sc.counters[L.C_TRACE_N] = 0
 
     def _record_frame(self, n: int) -> None:
@@ -191,6 +192,7 @@ class Experiment:
             "E_elastic": float(e[inside].sum()), "E_kinetic": sc.kinetic_energy(), "extracted_id": extracted,
             "N_active": int(sc.active.sum()), "F_floor": float(sc.floor_fn[sc.active == 1].sum()),
             "F_fence": float(plate_fn.sum()), "step": sc.step,
+            **sc.energy_terms(),  # the energy balance (NaN unless energy_balance)
         }
         self._last_fields = (z, e)
         return row

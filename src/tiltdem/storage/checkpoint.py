@@ -2,7 +2,8 @@
 
 A checkpoint holds every array of the scene (positions, velocities, spins, the tangential springs of
 every sphere-sphere, floor and fence contact, the neighbour lists and their reference positions,
-counters: step and time), the extraction RNG's state, the table rows so far, the snapshots and
+counters: step and time; the energy balance's accumulators ``energy``, so that a resumed run
+continues the same totals), the extraction RNG's state, the table rows so far, the snapshots and
 collapse frames still held in memory, and the config hash and tiltdem version. It is a NumPy ``.npz``
 (no pickle): arrays by name, plus one JSON string ``meta``. Written to ``checkpoint.npz.tmp`` and
 renamed, so a kill at any moment leaves either the old or the new checkpoint, never half of one.
@@ -20,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-FORMAT = 1
+FORMAT = 2  # 2: the energy balance's accumulators (Scene.energy), wider trace and counters
 NAME = "checkpoint.npz"
 STATE_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside")
 

@@ -14,7 +14,10 @@ run.h5 layout:
 * ``frames/f_000123``: frames every ``frame_interval`` of the ``collapse_intervals`` intervals up to
   the avalanche (only written when there is one): ``id``, ``position``, ``velocity``, ``z``, ``E``;
   attrs ``n`` (the extraction whose interval it is in), ``t``, ``step``.
-* ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace.
+* ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace, and with
+  ``energy_balance`` one dataset per energy term (``engine.energy.COLUMNS``), sampled alike.
+* The extraction table's energy columns (``engine.energy.COLUMNS``) are NaN (empty in the CSV)
+  unless the run keeps the energy balance.
 """
 
 from __future__ import annotations
@@ -32,10 +35,12 @@ from typing import Any
 import h5py
 import numpy as np
 
+from ..engine.energy import COLUMNS as ENERGY_COLUMNS
+from ..engine.loop import TRACE_COLUMNS
 from ..errors import ConfigError
 
 COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",
-           "F_floor", "F_fence", "step")
+           "F_floor", "F_fence", "step") + ENERGY_COLUMNS
 INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
 
 
@@ -178,11 +183,14 @@ class RunWriter:
 
     @deferred_interrupt()
     def add_trace(self, trace: np.ndarray) -> None:
-        """Append rows (t, E_kinetic, N_active)."""
+        """Append rows of the first ``trace.shape[1]`` trace columns (``loop.TRACE_COLUMNS``: t,
+        E_kinetic, N_active, then the energy terms); a column's dataset is made on first use."""
         if trace.shape[0] == 0:
             return
         g = self.h5["trace"]
-        for k, c in enumerate(("t", "E_kinetic", "N_active")):
+        for k, c in enumerate(TRACE_COLUMNS[:trace.shape[1]]):
+            if c not in g:
+                g.create_dataset(c, shape=(0,), maxshape=(None,), dtype="f8", chunks=(4096,))
             ds = g[c]
             m = ds.shape[0]
             ds.resize((m + trace.shape[0],))
