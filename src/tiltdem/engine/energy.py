@@ -198,20 +198,31 @@ pair_energy_serial, pair_energy_threaded = serial_and_threaded(_pair_energy)
 def add_step_energy(energy, e_pair, n_pairs, e_sphere, n):
     """Add one step's terms to the accumulators: per term, the pairs in list order, then the spheres
     in id order (a fixed order, whatever the threads)."""
-    for ep, es, acc in ((EP_W_EL_N, ES_W_EL_N, W_EL_NORMAL), (EP_D_N, ES_D_N, D_NORMAL),
-                        (EP_W_EL_T, ES_W_EL_T, W_EL_TANGENTIAL), (EP_D_T, ES_D_T, D_TANGENTIAL),
-                        (EP_SLIP, ES_D_SLIDE, D_SLIDING)):
-        total = 0.0
-        for k in range(n_pairs):
-            total += e_pair[k, ep]
-        for s in range(n):
-            total += e_sphere[s, es]
-        energy[acc] += total
-    for es, acc in ((ES_W_SHAKE, W_SHAKE), (ES_W_EXTR, W_EXTRACTION), (ES_D_CUNDALL, D_CUNDALL)):
-        total = 0.0
-        for s in range(n):
-            total += e_sphere[s, es]
-        energy[acc] += total
+    w_el_n = d_n = w_el_t = d_t = slide = 0.0
+    for k in range(n_pairs):
+        w_el_n += e_pair[k, EP_W_EL_N]
+        d_n += e_pair[k, EP_D_N]
+        w_el_t += e_pair[k, EP_W_EL_T]
+        d_t += e_pair[k, EP_D_T]
+        slide += e_pair[k, EP_SLIP]
+    shake = extr = cundall = 0.0
+    for s in range(n):
+        w_el_n += e_sphere[s, ES_W_EL_N]
+        d_n += e_sphere[s, ES_D_N]
+        w_el_t += e_sphere[s, ES_W_EL_T]
+        d_t += e_sphere[s, ES_D_T]
+        slide += e_sphere[s, ES_D_SLIDE]
+        shake += e_sphere[s, ES_W_SHAKE]
+        extr += e_sphere[s, ES_W_EXTR]
+        cundall += e_sphere[s, ES_D_CUNDALL]
+    energy[W_EL_NORMAL] += w_el_n
+    energy[D_NORMAL] += d_n
+    energy[W_EL_TANGENTIAL] += w_el_t
+    energy[D_TANGENTIAL] += d_t
+    energy[D_SLIDING] += slide
+    energy[W_SHAKE] += shake
+    energy[W_EXTRACTION] += extr
+    energy[D_CUNDALL] += cundall
 
 
 @njit(inline="always", **KERNEL)
