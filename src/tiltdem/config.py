@@ -57,7 +57,7 @@ class RunConfig(BaseModel):
     threads: int = Field(1, ge=1, le=256,
                          description="Numba threads for the time step (> 1: the threaded passes; the same bits) [-]")
     energy_balance: bool = Field(False, description="keep the energy balance (table and trace columns; the same "
-                                 "trajectory, about 1.5x the step's time, hence off by default) [-]")
+                                 "trajectory, about 1.4x the step's time, hence off by default) [-]")
 
     # --- protocol
     settle_time: float = Field(1.0, ge=0.0, le=1e4, description="settling under gravity [s]")
