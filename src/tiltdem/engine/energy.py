@@ -20,7 +20,7 @@ energy (``counters[C_ENERGY]``; ``RunConfig.energy_balance``). The discrete form
   cuts N to 0 the dashpot's force is -k_n delta, so what the clamp cuts is in it), the tangential
   dashpot's (F_t - F_s) . u dt (``D_TANGENTIAL``), the Coulomb cap's mu N (|F_s trial| - mu N) / k_t
   and the spring energy of an erased contact (``D_SLIDING``). A moving wall does F . v_wall dt on
-  its contacts (``W_SHAKE``); a sphere with an imposed velocity gets -(F + m g) . v dt from the
+  its contacts (``W_SHAKE``; v_wall its mid-step velocity, ``loop.wall_velocities``); a sphere with an imposed velocity gets -(F + m g) . v dt from the
   constraint (``W_EXTRACTION``, also the jump of its energy when the velocity is imposed); Cundall
   damping takes -m (a_damped - a) . vb dt (and likewise for the spin, ``D_CUNDALL``). A sphere
   leaving the scene takes its kinetic, potential and contacts' elastic energy (``E_REMOVED``).
@@ -37,10 +37,13 @@ is then round-off only; its scale ``E_scale`` is the energy that moved through t
 initial and current kinetic + elastic energy plus the absolute works and losses (the potential's
 zero is arbitrary, so it is not part of the scale).
 
-Determinism: the pair pass writes every pair's overlap and slip loss to ``e_pair``, the sphere
-pass every sphere's terms to ``e_sphere`` (rows, no shared scalars), ``pair_energy_*`` every
-pair's terms to ``e_pair``; ``add_step_energy`` sums them serially in pair, then sphere order: the
-same bits serial or threaded, on any number of threads.
+Passes (after the step's two, ``engine.passes``): the pair pass stores every pair's overlap and
+slip loss in ``e_pair``, the sphere pass every sphere's wall overlaps, slip losses and v(n-1/2)
+(stores only: the forces' arithmetic, fused multiply-adds included, is untouched, so the
+trajectory keeps its bits). After the leapfrog ``sphere_energy_*`` writes every sphere's terms to
+its row of ``e_sphere`` and its vb, wb to ``vbar``, then ``pair_energy_*`` every pair's terms to
+its row of ``e_pair``; ``add_step_energy`` sums them serially in pair, then sphere order. Rows, no
+shared scalars: the same bits serial or threaded, on any number of threads.
 """
 
 from __future__ import annotations
