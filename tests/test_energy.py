@@ -204,13 +204,13 @@ def test_resumed_run_has_the_same_energy_columns(tmp_path):
 
 
 def test_without_energy_balance_the_columns_are_empty_and_the_trace_has_three(tmp_path):
-    """The default (energy_balance = false): NaN energy columns in the table (empty in the CSV),
-    the trace as before (t, E_kinetic, N_active)."""
+    """The default (energy_balance = false): NaN energy columns in the run file's table (empty in
+    the CSV), the trace as before (t, E_kinetic, N_active)."""
     from tiltdem.analysis.run import Run
 
     cfg = RunConfig.build(**dict(SHORT, energy_balance=False, max_extractions=1))
     result = Experiment(cfg).run(tmp_path)
-    assert all(math.isnan(result.rows[-1][c]) for c in EN.COLUMNS)
+    assert not set(EN.COLUMNS) & set(result.rows[-1])  # rows in memory (and checkpoints) go without
     with Run(tmp_path) as run:
         assert list(run.trace.columns) == ["t", "E_kinetic", "N_active"]
         assert run.table["E_residual"].isna().all()

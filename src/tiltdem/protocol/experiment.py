@@ -192,8 +192,9 @@ class Experiment:
             "E_elastic": float(e[inside].sum()), "E_kinetic": sc.kinetic_energy(), "extracted_id": extracted,
             "N_active": int(sc.active.sum()), "F_floor": float(sc.floor_fn[sc.active == 1].sum()),
             "F_fence": float(plate_fn.sum()), "step": sc.step,
-            **sc.energy_terms(),  # the energy balance (NaN unless energy_balance)
         }
+        if sc.tracks_energy:  # the energy balance's columns (the run file leaves them NaN otherwise)
+            row.update(sc.energy_terms())
         self._last_fields = (z, e)
         return row
 

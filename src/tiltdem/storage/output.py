@@ -172,13 +172,14 @@ class RunWriter:
 
     @deferred_interrupt()
     def add_row(self, row: dict[str, Any]) -> None:
-        self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
+        """Append a table row; the energy columns a row lacks (no energy balance) are NaN."""
+        self._csv.writerow([_fmt(row.get(c, math.nan)) for c in COLUMNS])
         self._csv_file.flush()
         g = self.h5["extractions"]
         for c in COLUMNS:
             ds = g[c]
             ds.resize((ds.shape[0] + 1,))
-            ds[-1] = row[c]
+            ds[-1] = row.get(c, math.nan)
         self.h5.flush()
 
     @deferred_interrupt()
