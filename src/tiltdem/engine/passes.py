@@ -16,6 +16,9 @@ multiply-adds) on either path, so a run gives the same bits for any ``threads`` 
 reductions (largest displacement, first unstable sphere, any removal) are a max, a min and a
 count, which do not depend on the order. Only the kinetic-energy trace, a float sum, stays serial.
 
+With the energy balance (``engine.energy``) both passes also store what its passes after the
+leapfrog need (overlaps, slip losses, v(n-1/2)); without it they compile to their code without.
+
 The sphere pass is one source built twice (``numerics.serial_and_threaded``): the serial build
 starts no threading layer (``threads = 1``, the default), the threaded one runs on Numba's threads.
 The threaded pair pass costs about 15 % more than the serial one on one thread (the slots), which
