@@ -25,7 +25,10 @@ run.h5 layout:
   ``ft`` (N: |normal| and |tangential| force of the last step), ``sliding`` (bool: the tangential
   spring at the Coulomb cap, ``Scene.contacts``). Older run files lack ``force``, ``torque``, the
   frames' ``spin`` and ``contacts``; the reader (``analysis.run``) gives None for them.
-* ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace.
+* ``trace/t``, ``trace/E_kinetic``, ``trace/N_active``: the kinetic-energy trace, and with
+  ``energy_balance`` one dataset per energy term (``engine.energy.COLUMNS``), sampled alike.
+* The extraction table's energy columns (``engine.energy.COLUMNS``) are NaN (empty in the CSV)
+  unless the run keeps the energy balance.
 """
 
 from __future__ import annotations
@@ -43,10 +46,12 @@ from typing import Any
 import h5py
 import numpy as np
 
+from ..engine.energy import COLUMNS as ENERGY_COLUMNS
+from ..engine.loop import TRACE_COLUMNS
 from ..errors import ConfigError
 
 COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",
-           "F_floor", "F_fence", "step")
+           "F_floor", "F_fence", "step") + ENERGY_COLUMNS
 INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
 # per-sphere arrays of a snapshot and a frame, and the columns of their ``contacts`` group
 SNAPSHOT_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside", "force", "torque")
@@ -215,22 +220,26 @@ class RunWriter:
 
     @deferred_interrupt()
     def add_row(self, row: dict[str, Any]) -> None:
-        self._csv.writerow([_fmt(row[c]) for c in COLUMNS])
+        """Append a table row; the energy columns a row lacks (no energy balance) are NaN."""
+        self._csv.writerow([_fmt(row.get(c, math.nan)) for c in COLUMNS])
         self._csv_file.flush()
         g = self.h5["extractions"]
         for c in COLUMNS:
             ds = g[c]
             ds.resize((ds.shape[0] + 1,))
-            ds[-1] = row[c]
+            ds[-1] = row.get(c, math.nan)
         self.h5.flush()
 
     @deferred_interrupt()
     def add_trace(self, trace: np.ndarray) -> None:
-        """Append rows (t, E_kinetic, N_active)."""
+        """Append rows of the first ``trace.shape[1]`` trace columns (``loop.TRACE_COLUMNS``: t,
+        E_kinetic, N_active, then the energy terms); a column's dataset is made on first use."""
         if trace.shape[0] == 0:
             return
         g = self.h5["trace"]
-        for k, c in enumerate(("t", "E_kinetic", "N_active")):
+        for k, c in enumerate(TRACE_COLUMNS[:trace.shape[1]]):
+            if c not in g:
+                g.create_dataset(c, shape=(0,), maxshape=(None,), dtype="f8", chunks=(4096,))
             ds = g[c]
             m = ds.shape[0]
             ds.resize((m + trace.shape[0],))
