@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from conftest import MASS, RADIUS
 
-from tiltdem import ContactLaw, Scene
+from tiltdem import Scene
 from tiltdem.config import RunConfig
 from tiltdem.engine import energy as EN
 from tiltdem.engine import loop as L

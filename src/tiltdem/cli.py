@@ -51,6 +51,8 @@ def _parser() -> argparse.ArgumentParser:
     for name in RUN_FLAGS:
         conv = _interval if name == "interval" else _typed(name, FLAG_TYPES.get(name, float))
         r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=_flag_help(name))
+    r.add_argument("--energy-balance", dest="energy_balance", action="store_const", const=True, default=None,
+                   help=_flag_help("energy_balance").replace(" [-]; default False", ""))
     r.add_argument("--extraction-order", metavar="FILE", default=None,
                    help="extract the spheres in this order instead of at random: one sphere id a line (ids as in "
                         "run.h5), or a run's extractions.csv (its extracted_id column); an id not inside at its "
@@ -109,7 +111,7 @@ def _fail(message: str) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from .protocol.experiment import Experiment, ExtractionOrderError, outcome_line
 
-    overrides = {name: getattr(args, name) for name in RUN_FLAGS}
+    overrides = {name: getattr(args, name) for name in (*RUN_FLAGS, "energy_balance")}
     if overrides["interval"] == "adaptive":
         overrides["interval"] = None
         overrides["adaptive_interval"] = True

@@ -272,7 +272,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     mv.add_argument("--quiet", action="store_true", help="no progress bar (default: a progress bar)")
     mv.set_defaults(handler=cmd_movie)
 
-    ex = sub.add_parser("export", help="ParaView export: PVD collections of VTU files (spheres, contacts, walls)")
+    ex = sub.add_parser("export", help="ParaView export: PVD collections of VTU files (spheres, contacts, walls)",
+                        description="ParaView files of a run: RUN/paraview/run.pvd (the spheres of every snapshot "
+                                    "and collapse frame), contacts.pvd (the contact network as lines) and walls.vtu "
+                                    "(fence and floor); docs/analysis.md says how to open them.")
     ex.add_argument("run", help="run folder written by `tiltdem run`")
     ex.add_argument("--vtk", action="store_true", help="write VTK XML (PVD + VTU)")
     ex.add_argument("--ascii", action="store_true", help="ASCII data arrays (default: zlib-compressed binary, "

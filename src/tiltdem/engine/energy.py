@@ -20,8 +20,9 @@ energy (``counters[C_ENERGY]``; ``RunConfig.energy_balance``). The discrete form
   cuts N to 0 the dashpot's force is -k_n delta, so what the clamp cuts is in it), the tangential
   dashpot's (F_t - F_s) . u dt (``D_TANGENTIAL``), the Coulomb cap's mu N (|F_s trial| - mu N) / k_t
   and the spring energy of an erased contact (``D_SLIDING``). A moving wall does F . v_wall dt on
-  its contacts (``W_SHAKE``; v_wall its mid-step velocity, ``loop.wall_velocities``); a sphere with an imposed velocity gets -(F + m g) . v dt from the
-  constraint (``W_EXTRACTION``, also the jump of its energy when the velocity is imposed); Cundall
+  its contacts (``W_SHAKE``; v_wall its mid-step velocity, ``loop.wall_velocities``); a sphere with
+  an imposed velocity gets -(F + m g) . v dt from the constraint (``W_EXTRACTION``, also the jump
+  of its energy when the velocity is imposed); Cundall
   damping takes -m (a_damped - a) . vb dt (and likewise for the spin, ``D_CUNDALL``). A sphere
   leaving the scene takes its kinetic, potential and contacts' elastic energy (``E_REMOVED``).
 
@@ -56,8 +57,7 @@ from numba import njit, prange
 from ..numerics import KERNEL, serial_and_threaded
 from .forces import EP_DELTA, EP_SLIP, KN, KT, plate_geometry, spring_energy
 from .integrate import damped
-from .passes import (ES_D_CUNDALL, ES_D_N, ES_D_SLIDE, ES_D_T, ES_FLOOR_DELTA, ES_SEEN, ES_W_EL_N, ES_W_EL_T,
-                     ES_W_EXTR, ES_W_SHAKE)
+from .passes import ES_D_CUNDALL, ES_D_N, ES_D_SLIDE, ES_D_T, ES_FLOOR_DELTA, ES_SEEN, ES_W_EL_N, ES_W_EL_T, ES_W_EXTR, ES_W_SHAKE
 
 # accumulators (Scene.energy) [J]; E_INITIAL is NaN until the scene's first tracked step
 (E_INITIAL, E_INITIAL_KE_EL, E_INITIAL_EL, W_SHAKE, W_EXTRACTION, W_EL_NORMAL, W_EL_TANGENTIAL, D_NORMAL,

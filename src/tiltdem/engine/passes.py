@@ -30,7 +30,7 @@ from __future__ import annotations
 from numba import njit, prange
 
 from ..numerics import KERNEL, serial_and_threaded
-from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, plate_geometry, spring_energy, sphere_pair_law, wall_law
+from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, plate_geometry, sphere_pair_law, spring_energy, wall_law
 from .integrate import leapfrog_sphere
 from .removal import KEPT, removal_reason
 
