@@ -56,7 +56,7 @@ def test_rate_and_eta_count_from_the_kernels_being_ready():
     clock = iter([30.0, 31.0, 32.0])  # the kernels were ready after 30 s of compiling
     cfg = RunConfig(max_extractions=10)  # fixed 3 s intervals: 4 s of stages + 30 s
     sink = io.StringIO()
-    bar = progress.RunProgress(cfg, compiling=True, file=sink, clock=lambda: next(clock))
+    bar = progress.RunProgress(cfg, cached=False, file=sink, clock=lambda: next(clock))
     bar({"t": 0.0, "n": 0, "stage": "ready", "step": 0})
     bar({"t": 1.0, "n": 0, "stage": "settle", "step": 25_000})  # 1 s later: 25 000 steps/s, not 25 000 / 31
     assert "25,000 steps/s" in bar.bar.bar_format
@@ -117,10 +117,42 @@ def test_ctrl_c_leaves_the_bar_short_of_100(tmp_path, capsys, monkeypatch):
     assert f"tiltdem run --resume {out}" in err
 
 
-def test_summary_has_compile_time_apart(tmp_path):
+def test_wall_time_leaves_the_compilation_out(tmp_path, monkeypatch):
+    import time
+
+    from tiltdem.protocol import experiment
+
+    real = experiment.warm_up_kernels
+
+    def slow_compile(cfg):  # a first run: 2 s of compiling before the first step
+        time.sleep(2.0)
+        return real(cfg) + 2.0
+
+    monkeypatch.setattr(experiment, "warm_up_kernels", slow_compile)
     cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 1\n"))
+    t0 = time.perf_counter()
     s = Experiment(cfg).run(tmp_path / "r").summary
-    assert s["compile_time"] > 0 and s["wall_time"] > 0
+    elapsed = time.perf_counter() - t0
+    assert s["compile_time"] >= 2.0
+    assert 0 < s["wall_time"] <= elapsed - 2.0
+
+
+def test_ctrl_c_while_compiling_counts_as_compiling(tmp_path, monkeypatch):
+    import time
+
+    from tiltdem.protocol import experiment
+
+    def interrupted_compile(cfg):
+        time.sleep(0.5)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(experiment, "warm_up_kernels", interrupted_compile)
+    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 1\n"))
+    with pytest.raises(KeyboardInterrupt):
+        Experiment(cfg).run(tmp_path / "r")
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["stopped_by"] == "interrupted"
+    assert 0.5 <= s["compile_time"] < 10 and s["wall_time"] < 1.0
 
 
 # ---------------------------------------------------------------- 2: folders
@@ -171,7 +203,10 @@ def test_default_names_tell_every_config_apart():
              ({}, {"kn": 2e4}, {"fence_height": 0.2}, {"dt": 2e-5}, {"interval": 2.0}, {"adaptive_interval": True},
               {"adaptive_interval": True, "rest_min_time": 0.5}, {"max_extractions": 5}, {"seed": 2})}
     assert len(names) == 9
+    assert RunConfig(theta=20.0000001).run_name() != base.run_name() != RunConfig(mu=0.70000004).run_name()
+    assert RunConfig(extraction_order=(3, 4)).run_name().startswith("s1-theta20-mu0.7-order-")
     assert RunConfig(threads=2).run_name() == base.run_name(), "threads give the same bits: the same run"
+    assert RunConfig(checkpoint_every=1).run_name() == base.run_name()
     assert RunConfig(adaptive_interval=True).run_name() == "s1-theta20-mu0.7-seed1-adaptive"
 
 
@@ -236,6 +271,19 @@ def test_a_run_stopped_early_is_undecided(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     assert s["regime"] is None and s["stopped_by"] == "max_extractions" and s["n_c"] is None
     assert "regime = undecided (stopped by max_extractions after 2 extractions" in capsys.readouterr().out
+
+
+def test_a_pile_emptied_by_the_last_allowed_extraction_is_none_not_undecided(tmp_path, monkeypatch):
+    # a box with nothing inside after extraction 2: as if the last spheres had left
+    original = Experiment.inside_ids
+
+    def emptied(self):
+        return original(self)[:0] if len(self.rows) > 2 else original(self)
+
+    monkeypatch.setattr(Experiment, "inside_ids", emptied)
+    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 2\n"))
+    s = Experiment(cfg).run().summary
+    assert s["stopped_by"] == "empty" and s["regime"] == "none"
 
 
 def test_an_avalanche_is_decided_and_its_migration_reported(tmp_path):
@@ -338,8 +386,11 @@ def test_an_order_id_that_left_is_an_error_naming_the_extraction_or_skipped(tmp_
     assert f"skipped sphere {gone}" in (out / "run.log").read_text()
 
 
-@pytest.mark.parametrize("text,message", [("1\nabc\n", "line 2: 'abc' is not a sphere id"),
-                                          ("90\n", "ids must be in [0, 89]"), ("# none\n", "holds no sphere id")])
+@pytest.mark.parametrize("text,message", [
+    ("1\nabc\n", "line 2: 'abc' is not a sphere id"), ("90\n", "ids must be in [0, 89]"),
+    ("# none\n", "holds no sphere id"), ("n,t,extracted_id\n0,0,-1\n", "records no extraction"),
+    ("n,t,extracted_id\n0,0,-1\n1,3,\n", "line 3: extracted_id '' is not a sphere id"),
+    ("n,t,extracted_id\n0,0,-1\n1,3\n", "line 3: extracted_id '' is not a sphere id")])
 def test_bad_order_files_are_refused(text, message, tmp_path, capsys):
     order = tmp_path / "order.txt"
     order.write_text(text)
@@ -353,11 +404,13 @@ def test_phases_count_undecided_runs_apart():
 
     from tiltdem.sweeps.phases import phase_table
 
-    df = pd.DataFrame({"theta": [16, 16, 16, 18, 18], "W_d": 8, "mu": 0.7, "status": "done",
-                       "regime": ["none", None, None, None, None], "r_m": 0.1, "n_c": None, "z_c": None})
+    df = pd.DataFrame({"theta": [16, 16, 16, 18, 18, 20, 20, 20], "W_d": 8, "mu": 0.7, "status": "done",
+                       "regime": ["none", None, None, None, None, "none", "none", None], "r_m": 0.1, "n_c": None,
+                       "z_c": None})
     t = phase_table(df).set_index("theta")
-    assert t.loc[16, "regime"] == "none" and t.loc[16, "frac_undecided"] == pytest.approx(2 / 3)
+    assert t.loc[16, "regime"] == "undecided" and t.loc[16, "frac_undecided"] == pytest.approx(2 / 3)
     assert t.loc[18, "regime"] == "undecided" and t.loc[18, "frac_none"] == 0.0
+    assert t.loc[20, "regime"] == "none" and t.loc[20, "frac_none"] == pytest.approx(2 / 3)
 
 
 def test_every_command_and_argument_is_described():
@@ -376,3 +429,23 @@ def test_every_command_and_argument_is_described():
             if not isinstance(action, argparse._HelpAction) and not action.help:
                 missing.append(f"{name} {'/'.join(action.option_strings) or action.dest}: no help")
     assert not missing, "\n".join(missing)
+
+
+def test_an_empty_order_is_refused():
+    with pytest.raises(ConfigError, match="extraction_order: extraction_order is empty"):
+        RunConfig.build(extraction_order=())
+
+
+def test_resume_is_offered_only_where_it_works(tmp_path, capsys):
+    out = tmp_path / "r"
+    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 3\n"))
+
+    def stop(info):
+        if info["stage"] == "shake":  # before the first checkpoint
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        Experiment(cfg).run(out, progress=stop)
+    assert main(["run", _toml(tmp_path, QUICK + "max_extractions = 3\n"), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "(interrupted)" in err and "--resume" not in err and "--force" in err

@@ -34,7 +34,7 @@ def _flag_help(name: str) -> str:
     if name == "interval":
         text += "; or 'adaptive': the next extraction as soon as the pile is at rest (at most interval)"
     if name == "threads":
-        text += f"; pays from about {THREADS_PAY_FROM} spheres (scale >= 3), slower below; the same results"
+        text += f"; pays from about {THREADS_PAY_FROM} spheres (scale >= 3), slower below"
     return text.replace("%", "%%")
 
 
@@ -52,11 +52,11 @@ def _parser() -> argparse.ArgumentParser:
         conv = _interval if name == "interval" else _typed(name, FLAG_TYPES.get(name, float))
         r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=_flag_help(name))
     r.add_argument("--energy-balance", dest="energy_balance", action="store_const", const=True, default=None,
-                   help=_flag_help("energy_balance").replace(" [-]; default False", ""))
+                   help=_flag_help("energy_balance"))
     r.add_argument("--extraction-order", metavar="FILE", default=None,
                    help="extract the spheres in this order instead of at random: one sphere id a line (ids as in "
                         "run.h5), or a run's extractions.csv (its extracted_id column); an id not inside at its "
-                        "turn is an error")
+                        "turn is an error, or is skipped with extraction_order_missing = 'skip' in the TOML")
     r.add_argument("--resume", metavar="RUN", default=None,
                    help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit)")
     r.add_argument("--out", default=None,
@@ -138,10 +138,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         exp.warnings.append(f"threads = {cfg.threads} with N0 = {cfg.n0}: the threaded step pays from about "
                             f"{THREADS_PAY_FROM} spheres (docs/performance.md); below that it is slower than threads = 1")
         print(f"tiltdem: warning: {exp.warnings[-1]}", file=sys.stderr)
-    compiling = not kernels_cached()
-    if compiling and args.quiet:
-        print("compiling the kernels (first run only, about 30-60 s; 1-2 min more for threads > 1)")
-    bar = None if args.quiet else RunProgress(cfg, compiling)
+    cached = kernels_cached()
+    if cached is not True and args.quiet:
+        print(("compiling" if cached is False else "loading or compiling") + " the kernels (compiling: the first run "
+              "only, about 30-60 s, more for threads > 1)")
+    bar = None if args.quiet else RunProgress(cfg, cached)
     try:
         try:
             result = exp.run(out, progress=bar)
@@ -170,12 +171,22 @@ def read_extraction_order(path: str) -> tuple[int, ...]:
         lines = Path(path).read_text().splitlines()
     except OSError as exc:
         raise ConfigError("extraction_order", f"cannot read {path}: {exc.strerror or exc}") from None
+    ids = []
     if lines and "extracted_id" in lines[0].split(","):
         import csv
 
-        rows = csv.DictReader(lines)
-        return tuple(int(r["extracted_id"]) for r in rows if int(r["extracted_id"]) >= 0)
-    ids = []
+        for k, row in enumerate(csv.DictReader(lines), 2):
+            text = (row.get("extracted_id") or "").strip()
+            try:
+                i = int(text)
+            except ValueError:
+                raise ConfigError("extraction_order", f"{path}, line {k}: extracted_id {text!r} is not a sphere "
+                                                      "id") from None
+            if i >= 0:  # the initial row has -1
+                ids.append(i)
+        if not ids:
+            raise ConfigError("extraction_order", f"{path} records no extraction")
+        return tuple(ids)
     for k, line in enumerate(lines, 1):
         text = line.split("#", 1)[0].strip()
         if not text:
@@ -190,10 +201,16 @@ def read_extraction_order(path: str) -> tuple[int, ...]:
     return tuple(ids)
 
 
-def kernels_cached() -> bool:
-    """True if the compiled kernels are in the package's disk cache (the run will not compile them)."""
-    engine = Path(__file__).resolve().parent / "engine" / "__pycache__"
-    return any(engine.glob("loop.run_steps-*.nbi"))
+def kernels_cached() -> bool | None:
+    """True if the compiled kernels are in the package's disk cache, False if not (the run will
+    compile them), None if this cannot be told (NUMBA_CACHE_DIR elsewhere, or a read-only install
+    whose cache Numba keeps per user)."""
+    import os
+
+    engine = Path(__file__).resolve().parent / "engine"
+    if os.environ.get("NUMBA_CACHE_DIR") or not os.access(engine, os.W_OK):
+        return None
+    return any((engine / "__pycache__").glob("loop.run_steps-*.nbi"))
 
 
 def _new_run(args: argparse.Namespace, overrides: dict):
@@ -209,7 +226,8 @@ def _new_run(args: argparse.Namespace, overrides: dict):
     state = run_folder_state(out)
     if state == "run" and not args.force:
         status = _run_status(out)
-        resume = "" if status == "completed" else f"continue it with `tiltdem run --resume {out}`, "
+        resumable = status not in ("completed", "failed") and (out / "checkpoint.npz").exists()
+        resume = f"continue it with `tiltdem run --resume {out}`, " if resumable else ""
         raise ConfigError("out", f"{out} holds a run already ({status}): {resume}replace it with --force, or "
                                  "choose another --out")
     if state == "other":
@@ -257,8 +275,8 @@ def _resume(args: argparse.Namespace, overrides: dict):
             raise ConfigError("resume", f"{out} is a completed run: nothing to resume")
     if not (out / "checkpoint.npz").exists():
         raise ConfigError("resume", f"{out} has no checkpoint: the run stopped before its first one (written after "
-                                    f"the initial stage and every checkpoint_every extractions); start it again "
-                                    f"with --force")
+                                    f"the initial stage and every checkpoint_every extractions); start it again: "
+                                    f"the same command as before, with --force")
     given = {k: v for k, v in overrides.items() if v is not None}
     config = None
     try:

@@ -76,8 +76,8 @@ class RunConfig(BaseModel):
     rest_check_every: float = Field(0.02, gt=0.0, le=1.0, description="adaptive: how often the criteria are checked [s]")
     extraction_speed: float = Field(0.5, gt=0.0, le=100.0,
                                     description="imposed speed of an extracted sphere, normal to the floor [m/s]")
-    max_extractions: int | None = Field(None, ge=0,
-                                        description="stop after this many extractions (None: until the avalanche or empty)")
+    max_extractions: int | None = Field(
+        None, ge=0, description="stop after this many extractions (none: until the avalanche or an empty box) [-]")
     avalanche_threshold: float = Field(0.8, gt=0.0, le=1.0, description="r(n) above which an interval is an avalanche [-]")
     stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval")
     contact_threshold: float = Field(0.0, ge=0.0, le=1e-3, description="overlap above which a contact counts in z [m]")
@@ -113,6 +113,8 @@ class RunConfig(BaseModel):
         if self.extraction_order is None:
             return self
         n0 = self.n0
+        if not self.extraction_order:
+            raise ValueError("extraction_order is empty: give at least one sphere id, or leave it out for the random pick")
         bad = [i for i in self.extraction_order if not 0 <= i < n0]
         if bad:
             raise ValueError(f"extraction_order has id {bad[0]}, ids must be in [0, {n0 - 1}] "
@@ -172,21 +174,27 @@ class RunConfig(BaseModel):
         return (0.0, -self.gravity * math.sin(th), -self.gravity * math.cos(th))
 
     # fields that name a run in its default folder, and fields that do not change its results
-    NAME_FIELDS: ClassVar[tuple[str, ...]] = ("scale", "theta", "mu", "seed")
-    SAME_RESULTS: ClassVar[tuple[str, ...]] = ("threads",)
+    NAME_FIELDS: ClassVar[tuple[str, ...]] = ("scale", "theta", "mu", "seed", "adaptive_interval")
+    SAME_RESULTS: ClassVar[tuple[str, ...]] = ("threads", "checkpoint_every")
 
     def run_name(self) -> str:
-        """The default run folder's name: ``s{scale}-theta{theta}-mu{mu}-seed{seed}``, then
-        ``-adaptive`` for the adaptive interval and ``-`` a short hash of every other field that
-        differs from its default (so that two configs never share a name; ``threads`` is left out:
-        it gives the same bits)."""
-        name = f"s{self.scale}-theta{self.theta:g}-mu{self.mu:g}-seed{self.seed}"
+        """The default run folder's name: ``s{scale}-theta{theta}-mu{mu}-seed{seed}`` (``-order``
+        instead of the seed for a given ``extraction_order``), then ``-adaptive`` for the adaptive
+        interval and ``-`` a short hash of every other field that differs from its default, and of
+        theta and mu when the name rounds them: two configs never share a name. ``threads`` and
+        ``checkpoint_every`` are left out: they give the same results, bit for bit."""
+        theta, mu = f"{self.theta:g}", f"{self.mu:g}"
+        order = "order" if self.extraction_order is not None else f"seed{self.seed}"
+        name = f"s{self.scale}-theta{theta}-mu{mu}-{order}"
         if self.adaptive_interval:
             name += "-adaptive"
         defaults = _defaults_json()
         rest = {k: v for k, v in self.model_dump(mode="json").items()
-                if k not in self.NAME_FIELDS + self.SAME_RESULTS and v != defaults[k]
-                and not (k == "adaptive_interval")}
+                if k not in self.NAME_FIELDS + self.SAME_RESULTS and v != defaults[k]}
+        if float(theta) != self.theta or float(mu) != self.mu:  # the name rounds them
+            rest.update(theta=self.theta, mu=self.mu)
+        if self.extraction_order is not None and self.seed != defaults["seed"]:
+            rest["seed"] = self.seed
         if rest:
             name += "-" + hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()[:8]
         return name
@@ -293,8 +301,12 @@ def describe_field(name: str) -> str:
     """'tilt of the plane from the horizontal [deg]; default 20, in (0, 90) deg': the --help text of a field."""
     field = RunConfig.model_fields[name]
     default = field.default
-    shown = "none" if default is None else (_number(default) if isinstance(default, (int, float)) and
-                                             not isinstance(default, bool) else str(default))
+    if isinstance(default, bool):
+        shown = "on" if default else "off"
+    elif default is None:
+        shown = "none"
+    else:
+        shown = _number(default) if isinstance(default, (int, float)) else str(default)
     rng = describe_range(name)
     rng = "" if rng == field.description else "; " + rng.removeprefix("must be ")
     return f"{field.description}; default {shown}{rng}"

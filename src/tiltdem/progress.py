@@ -33,7 +33,7 @@ def _clock(seconds: float) -> str:
 class RunProgress:
     """A tqdm bar over one run of ``cfg``; call it with the run's progress dicts."""
 
-    def __init__(self, cfg, compiling: bool, file: TextIO | None = None, clock=time.perf_counter):
+    def __init__(self, cfg, cached: bool | None, file: TextIO | None = None, clock=time.perf_counter):
         self.cfg = cfg
         self.clock = clock  # wall clock [s]
         self.file = file if file is not None else sys.stderr
@@ -42,7 +42,8 @@ class RunProgress:
         self.fraction = 0.0
         self.ready: tuple[float, float, int] | None = None  # (wall, t, step) when the kernels were ready
         self.bar = None
-        self._guard(self._open, "compiling kernels (first run only, ~30-60 s)" if compiling else "loading kernels")
+        self._guard(self._open, {True: "loading kernels", False: "compiling kernels (first run only, ~30-60 s)",
+                                 None: "loading or compiling kernels (~30-60 s if compiling)"}[cached])
 
     # -------------------------------------------------------------- never raises
     def __call__(self, info: dict[str, Any]) -> None:
@@ -83,6 +84,8 @@ class RunProgress:
         """The extractions the run is expected to make, seen during extraction n."""
         if self.cfg.max_extractions is not None:
             return self.cfg.max_extractions
+        if not self.cfg.stop_after_avalanche:  # goes on until the box is empty
+            return max(self.cfg.n0, n + 1)
         return max(self.model_n_c, n + max(1, n // 10))
 
     def expected_time(self, t: float, n: int) -> float:
@@ -112,7 +115,7 @@ class RunProgress:
             if t > t0:
                 remaining = (total - t) / ((t - t0) / spent)
                 parts.append(f"ETA {_clock(remaining)}")
-                if self.cfg.max_extractions is None:
+                if self.cfg.max_extractions is None and self.cfg.stop_after_avalanche:
                     parts[-1] += f" if n_c ~ {self.n_est(n)}"
         stage = "starting" if info["stage"] == "ready" else info["stage"]
         self.bar.set_description_str(f"{stage:>7} n={n}", refresh=False)

@@ -184,7 +184,7 @@ class Run:
         g = self._h5["trace"]
         cols = {c: g[c][()] for c in g}
         m = min((len(v) for v in cols.values()), default=0)
-        from ..engine.loop import TRACE_COLUMNS
+        from ..engine.columns import TRACE_COLUMNS
 
         order = [c for c in TRACE_COLUMNS if c in cols] + [c for c in cols if c not in TRACE_COLUMNS]
         return pd.DataFrame({c: cols[c][:m] for c in order})

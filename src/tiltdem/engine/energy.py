@@ -55,6 +55,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..numerics import KERNEL, serial_and_threaded
+from .columns import ENERGY_COLUMNS
 from .forces import EP_DELTA, EP_SLIP, KN, KT, plate_geometry, spring_energy
 from .integrate import damped
 from .passes import ES_D_CUNDALL, ES_D_N, ES_D_SLIDE, ES_D_T, ES_FLOOR_DELTA, ES_SEEN, ES_W_EL_N, ES_W_EL_T, ES_W_EXTR, ES_W_SHAKE
@@ -69,8 +70,7 @@ EP_W_EL_N, EP_D_N, EP_W_EL_T, EP_D_T = 2, 3, 4, 5
 EP_SIZE = 6
 
 # the reported terms (table columns, trace columns after t, E_kinetic, N_active), in this order
-COLUMNS = ("E_kin_trans", "E_kin_rot", "E_el_normal", "E_el_tangential", "E_grav", "W_shake", "W_extraction",
-           "D_normal", "D_tangential", "D_sliding", "D_cundall", "E_removed", "E_integrator", "E_residual", "E_scale")
+COLUMNS = ENERGY_COLUMNS
 N_COLUMNS = len(COLUMNS)
 
 

@@ -30,6 +30,7 @@ from numba import njit
 
 from ..numerics import KERNEL
 from . import energy as EN
+from .columns import TRACE_COLUMNS  # noqa: F401 (re-exported)
 from .forces import pair_forces
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
 from .passes import build_adjacency, build_candidate_start, pair_forces_split, sphere_pass_serial, sphere_pass_threaded
@@ -39,8 +40,7 @@ from .removal import EXTRACTED, KEPT, MIGRATED, REMOVED_BY_USER  # noqa: F401 (r
 (C_STEP, C_NPAIRS, C_NCAND, C_REBUILD, C_NREBUILDS, C_STATUS, C_BAD, C_TRACE_N, C_TRACE_EVERY, C_HAS_FLOOR, C_SPLIT,
  C_ENERGY) = range(12)
 N_COUNTERS = 12
-# trace columns: t, E_kinetic, N_active, then energy.COLUMNS
-TRACE_COLUMNS = ("t", "E_kinetic", "N_active") + EN.COLUMNS
+# trace columns (engine.columns): t, E_kinetic, N_active, then the energy terms
 N_TRACE = len(TRACE_COLUMNS)
 # fparams
 F_DT, F_SKIN, F_CUNDALL, F_VMAX = range(4)

@@ -17,12 +17,13 @@ from typing import Sequence
 import numpy as np
 
 from ..analysis.run import Run, State
+from ..measure.regime import NOTABLE_MIGRATION
 from ..model import z_mean_model
 from . import draw
 from .style import UNDECIDED, figure, regime_name, save
 
 PAPER_FIG3_N = (0, 60, 120, 180, 190)
-MIGRATION_NOTE = 0.2  # r_m above which a run without avalanche names its largest migration
+MIGRATION_NOTE = NOTABLE_MIGRATION  # r_m above which a run without avalanche names its largest migration
 ENERGY_FLOOR = 1e-9  # the kinetic-energy axis starts at ENERGY_FLOOR m g d (below: the pile at rest, round-off)
 STOPS = {"max_extractions": "stopped at max_extractions", "order_exhausted": "the extraction order ran out",
          "interrupted": "interrupted", "failed": "failed"}

@@ -15,6 +15,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+# r_m above which a run without avalanche has its largest migration named in the one-line report
+# and the figures' titles: a slide of a fifth of the pile is worth a reader's eye
+NOTABLE_MIGRATION = 0.2
+
 
 @dataclass(frozen=True)
 class Outcome:

@@ -30,7 +30,7 @@ from ..engine.scene import Scene
 from ..errors import TiltdemError
 from ..geometry.lattice import Fence, fence_for, hexagonal_lattice
 from ..measure.contacts import scene_fields
-from ..measure.regime import classify, migration_ratio
+from ..measure.regime import NOTABLE_MIGRATION, classify, migration_ratio
 
 SUMMARY_KEYS = ("N0", "theta", "scale", "mu", "fence_height", "kn", "dt", "seed", "z0", "n_c", "z_c", "r_m",
                 "n_at_r_m", "N_out_at_r_m", "regime", "stopped_by", "n_extractions", "steps", "sim_time", "wall_time",
@@ -125,6 +125,7 @@ class Experiment:
         self.order_pos = 0  # next entry of config.extraction_order
         self.stopped_by: str | None = None  # see STOPPED_BY
         self.compile_time = 0.0  # wall time to compile or load the kernels [s]
+        self._warming_up = False  # True while the kernels are compiled or loaded
         self.runlog = None  # storage.runlog.RunLog while a run writes a folder
         self.warnings: list[str] = []  # said before the run (e.g. by the CLI); go into run.log
 
@@ -271,11 +272,14 @@ class Experiment:
                 self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
             self.runlog = RunLog(out, append=self._resume is not None)
         self._log_header()
+        self._t_wall0 = wallclock.perf_counter()  # until the kernels are ready, a stop counts the time as compiling
         try:
             shown = warnings.showwarning
             with warnings.catch_warnings():
                 warnings.showwarning = self._logged_warning(shown)
+                self._warming_up = True
                 self.compile_time = warm_up_kernels(cfg)
+                self._warming_up = False
                 self.log(f"kernels ready in {self.compile_time:.1f} s (compiled on the first run, then loaded from "
                          "the disk cache)")
                 self._t_wall0 = wallclock.perf_counter()
@@ -353,9 +357,6 @@ class Experiment:
         sc = self.scene
         while not self._should_stop(n):
             candidates = self.inside_ids()
-            if candidates.size == 0:
-                self.stopped_by = "empty"
-                break
             chosen = self._next_sphere(n + 1, candidates)
             if chosen is None:
                 self.stopped_by = "order_exhausted"
@@ -461,6 +462,10 @@ class Experiment:
         return exp
 
     def _finish(self, status: str, error: str | None) -> dict[str, Any]:
+        if self._warming_up:  # stopped while compiling: that time was compiling, none was spent running
+            self.compile_time = wallclock.perf_counter() - self._t_wall0
+            self._t_wall0 = wallclock.perf_counter()
+            self._warming_up = False
         summary = self._summary(status, error)
         if self.writer is not None:
             self.writer.close(summary)
@@ -504,6 +509,9 @@ class Experiment:
         cfg = self.cfg
         if cfg.stop_after_avalanche and any(r["r"] > cfg.avalanche_threshold for r in self.rows):
             self.stopped_by = "avalanche"
+            return True
+        if self.inside_ids().size == 0:  # emptied, also by the last extraction max_extractions allows
+            self.stopped_by = "empty"
             return True
         if cfg.max_extractions is not None and n >= cfg.max_extractions:
             self.stopped_by = "max_extractions"
@@ -559,7 +567,7 @@ def outcome_line(s: dict[str, Any]) -> str:
         head = f"regime = {s['regime']}, n_c = {'none' if s['n_c'] is None else s['n_c']}, " \
                f"n_s = {'-' if s['n_s'] is None else s['n_s']}"
     largest = ""
-    if s.get("regime") != "triggered" and s.get("regime") != "instant" and s.get("N_out_at_r_m"):
+    if s.get("regime") not in ("triggered", "instant") and (s.get("r_m") or 0.0) > NOTABLE_MIGRATION:
         largest = f" (largest migration: {s['N_out_at_r_m']} spheres left after extraction {s['n_at_r_m']})"
     return (f"{head}, z0 = {f3(s['z0'])}, z_c = {f3(s['z_c'])}, r_m = {f3(s['r_m'])}{largest}, "
             f"extractions = {s['n_extractions']}, sim time = {s['sim_time']:.1f} s, wall time = {s['wall_time']:.1f} s"

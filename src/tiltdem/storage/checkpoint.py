@@ -23,7 +23,6 @@ import numpy as np
 
 FORMAT = 2  # 2: the energy balance's accumulators (Scene.energy), wider trace and counters
 NAME = "checkpoint.npz"
-STATE_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside")
 
 
 class CheckpointError(Exception):

@@ -46,8 +46,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..engine.energy import COLUMNS as ENERGY_COLUMNS
-from ..engine.loop import TRACE_COLUMNS
+from ..engine.columns import ENERGY_COLUMNS, TRACE_COLUMNS
 from ..errors import ConfigError
 
 COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",

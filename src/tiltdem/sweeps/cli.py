@@ -159,8 +159,12 @@ def cmd_catalog(args: argparse.Namespace) -> int:
     else:
         import pandas as pd
 
+        shown = df[cols].copy()
+        if "regime" in shown:  # a done run without regime was stopped before it could decide
+            done = shown["status"] == "done"
+            shown.loc[done, "regime"] = shown.loc[done, "regime"].fillna("undecided")
         with pd.option_context("display.max_rows", 500, "display.width", 200, "display.max_colwidth", 60):
-            print(df[cols].to_string(index=False) if not df.empty else "(no runs)")
+            print(shown.to_string(index=False) if not df.empty else "(no runs)")
     return 0
 
 

@@ -66,19 +66,12 @@ def _span(values, log: bool = False) -> float:
     return float(np.ptp(v)) if v.size > 1 and np.ptp(v) > 0 else 1.0
 
 
-def regime_fractions(df, by: tuple[str, ...]):
-    """One row per point of ``by``: ``runs`` and ``frac_<regime>`` for every regime of REGIME_MARKERS
-    (undecided included), from the done runs of ``df``."""
-    import pandas as pd
+def point_fractions(df, by: tuple[str, ...]):
+    """One row per point of ``by``: ``runs`` and ``frac_<regime>`` for every regime (undecided
+    included), from the done runs of ``df`` (``phases.phase_table``'s counting)."""
+    from .phases import phase_table
 
-    df = _done(df)
-    rows = []
-    for key, g in df.groupby(list(by), sort=True):
-        key = key if isinstance(key, tuple) else (key,)
-        counts = g["regime"].value_counts()
-        rows.append({**dict(zip(by, key)), "runs": len(g),
-                     **{f"frac_{r}": float(counts.get(r, 0)) / len(g) for r in REGIME_MARKERS}})
-    return pd.DataFrame(rows, columns=list(by) + ["runs"] + [f"frac_{r}" for r in REGIME_MARKERS])
+    return phase_table(df, by=by)[list(by) + ["runs"] + [f"frac_{r}" for r in REGIME_MARKERS]]
 
 
 def _near(series, value, tol=1e-9):
@@ -142,12 +135,12 @@ def figure2(df, out: str | Path, mu: float = DEFAULTS["mu"], width_c: float = 24
         _legend(ax, _left_out(at_mu, regimes=(UNDECIDED,)), loc="lower right")
     if "b" in axes:
         ax = axes["b"]
-        _regime_plane(ax, regime_fractions(at_mu, by=("W_d", "theta")) if not at_mu.empty else None, "W_d", "theta")
+        _regime_plane(ax, point_fractions(at_mu, by=("W_d", "theta")) if not at_mu.empty else None, "W_d", "theta")
         ax.set(xlabel=r"$W/d$", ylabel=r"$\theta$ [deg]", title=rf"(b) phase diagram, $\mu$ = {mu:g}")
     if "c" in axes:
         ax = axes["c"]
         at_w = df[_near(df["W_d"], width_c)] if not df.empty else df
-        _regime_plane(ax, regime_fractions(at_w, by=("mu", "theta")) if not at_w.empty else None, "mu", "theta")
+        _regime_plane(ax, point_fractions(at_w, by=("mu", "theta")) if not at_w.empty else None, "mu", "theta")
         ax.set(xlabel=r"$\mu$", ylabel=r"$\theta$ [deg]", title=f"(c) phase diagram, W = {width_c:g} d")
     fig.tight_layout()
     return save(fig, out, pdf=pdf)
