@@ -11,8 +11,11 @@ Every fenced code block of README.md and docs/*.md is an example:
 An HTML comment on the line before a block says more: ``<!-- docs-test: slow -->`` (only under
 ``pytest -m slow``), ``<!-- docs-test: skip (why) -->`` (never run; the reason is required),
 ``<!-- docs-test: file NAME -->`` (the block is written to NAME for later examples),
-``<!-- docs-test: setup -->`` (only its ``tiltdem`` commands run: the installs are what CI does).
-The README's own set-up block runs its ``tiltdem run``, so the later examples find that run.
+``<!-- docs-test: setup -->`` (only its ``tiltdem`` commands run: the installs are what CI does),
+``<!-- docs-test: expect REGEX -->`` (run, and the block's output must match REGEX: the claims its
+comments make).
+The README's own set-up block runs its ``tiltdem run``, so the later examples find that run: the
+examples depend on the ones before them, so run this file whole (``-k`` on one example fails).
 """
 
 from __future__ import annotations
@@ -111,7 +114,7 @@ def _commands(block: Block) -> list[str]:
 
 def test_every_skip_says_why():
     for b in ALL:
-        assert b.mode in ("", "slow", "skip", "file", "setup"), f"{b.id}: unknown docs-test mode {b.mode!r}"
+        assert b.mode in ("", "slow", "skip", "file", "setup", "expect"), f"{b.id}: unknown docs-test mode {b.mode!r}"
         if b.mode == "skip":
             assert b.argument.strip("() "), f"{b.id}: a skipped example must say why"
 
@@ -136,9 +139,11 @@ def test_example(block: Block, workdir: Path):
         proc = subprocess.run([sys.executable, "-c", block.text], cwd=workdir, env=env, capture_output=True, text=True,
                               timeout=600)
         assert proc.returncode == 0, f"{block.id}: python example failed:\n{proc.stderr[-3000:]}"
+        _check_expectation(block, proc.stdout)
         return
     if block.language not in ("", "bash", "sh"):
         pytest.skip(f"not an example language: {block.language}")
+    output = []
     for command in _commands(block):
         if "tiltdem" not in command and not command.startswith(("python", "cut", "ls")):
             continue  # a listing (e.g. a folder tree), not a command
@@ -146,6 +151,13 @@ def test_example(block: Block, workdir: Path):
                               timeout=3600, stdin=subprocess.DEVNULL)
         assert proc.returncode == 0, (f"{block.id}: `{command}` exited with {proc.returncode}:\n"
                                       f"{proc.stdout[-1500:]}\n{proc.stderr[-3000:]}")
+        output.append(proc.stdout)
+    _check_expectation(block, "".join(output))
+
+
+def _check_expectation(block: Block, output: str) -> None:
+    if block.mode == "expect":
+        assert re.search(block.argument, output), f"{block.id}: output does not match {block.argument!r}:\n{output[-3000:]}"
 
 
 def _check_toml(block: Block, workdir: Path) -> None:
