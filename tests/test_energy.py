@@ -230,3 +230,38 @@ def test_imposed_velocity_and_removal_from_python_are_booked(law):
     terms = sc.energy_terms()
     assert terms["W_extraction"] > 0.5 * MASS * 0.3**2 and terms["E_removed"] != 0.0
     assert relative_residual(terms) < RESIDUAL_TOL
+
+
+def test_elastic_energy_of_a_sphere_at_rest_in_a_corner():
+    """An independent check of the elastic state functions (which the residual cannot see, being
+    balanced by E_integrator): a sphere at rest on the floor against a tall plate (a face contact),
+    gravity tilted by 20 degrees towards the plate. Without friction the overlaps are
+    m g cos(theta) / kn (floor) and m g sin(theta) / kn (plate), so E_el_normal = (m g)^2 / (2 kn)
+    and E_el_tangential = 0. With friction the landing wedges the sphere (statically indeterminate:
+    the springs keep a load), and the energies must be those of the contacts Scene.contacts reports,
+    1/2 kn delta^2 and |F_t|^2 / (2 kt) (at rest the tangential force is the spring's). After 0.5 s
+    the dashpots have damped the landing to round-off: 1e-9 relative."""
+    from tiltdem import ContactLaw
+
+    g, th = 9.8, math.radians(20.0)
+    for mu in (0.0, 0.7):
+        law = ContactLaw.from_restitution(mass=MASS, mu=mu)
+        sc = Scene(dt=4e-5, gravity=(0.0, -g * math.sin(th), -g * math.cos(th)), contact=law, energy_balance=True)
+        sc.add_spheres([[0.0, RADIUS, RADIUS]], radius=RADIUS, mass=MASS)
+        sc.add_floor(0.0)
+        sc.add_plate((-0.1, -0.004, 0.0), (0.1, 0.0, 4 * RADIUS))
+        sc.run(time=0.5)
+        terms = sc.energy_terms()
+        c = sc.contacts()
+        assert len(c) == 2 and np.abs(sc.velocities).max() < 1e-9
+        kn, kt = law.wall.kn, law.wall.kt
+        if mu == 0.0:
+            assert terms["E_el_normal"] == pytest.approx((MASS * g) ** 2 / (2.0 * kn), rel=1e-9)
+            assert terms["E_el_tangential"] == 0.0
+        else:
+            assert terms["E_el_tangential"] > 0.0
+        assert terms["E_el_normal"] == pytest.approx(0.5 * kn * (c.overlap ** 2).sum(), rel=1e-9)
+        assert terms["E_el_tangential"] == pytest.approx((c.ft ** 2).sum() / (2.0 * kt), rel=1e-9, abs=1e-30)
+        # the potential m g z (6e-4 J) is 1e4 times the energy that moves here (E_scale ~ 1e-7 J):
+        # its round-off over 12 500 steps is 1e-9 of the scale, hence 1e-7 here
+        assert relative_residual(terms) < 1e-7
