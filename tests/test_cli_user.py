@@ -306,7 +306,7 @@ def test_threads_on_a_small_pile_warn(tmp_path, capsys):
     toml = _toml(tmp_path, "settle_time = 0.05\nshake_time = 0.05\nrest_time = 0.05\nmax_extractions = 0\n")
     assert main(["run", toml, "--threads", "2", "--out", str(out), "--quiet"]) == 0
     err = capsys.readouterr().err
-    assert "threads = 2 with N0 = 90: the threaded step pays from about" in err
+    assert "threads = 2 with N0 = 90: the threaded step pays from 372 spheres" in err
     assert "warning: threads = 2 with N0 = 90" in (out / "run.log").read_text()
 
 

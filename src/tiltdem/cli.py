@@ -23,8 +23,8 @@ RUN_FLAGS = ("theta", "scale", "mu", "fence_height", "kn", "seed", "interval", "
 FLAG_TYPES = {"scale": int, "seed": int, "max_extractions": int, "threads": int}
 
 # below this many spheres the threaded step is slower than the serial one (benchmarks/bench_threads.py,
-# docs/performance.md)
-THREADS_PAY_FROM = 800
+# docs/performance.md: 0.88x at 90 spheres, 1.30x at 372, 1.58x at 846 on 2 threads)
+THREADS_PAY_FROM = 372
 
 
 def _flag_help(name: str) -> str:
@@ -34,7 +34,7 @@ def _flag_help(name: str) -> str:
     if name == "interval":
         text += "; or 'adaptive': the next extraction as soon as the pile is at rest (at most interval)"
     if name == "threads":
-        text += f"; pays from about {THREADS_PAY_FROM} spheres (scale >= 3), slower below"
+        text += f"; 2 threads pay from {THREADS_PAY_FROM} spheres (scale >= 2), slower below"
     return text.replace("%", "%%")
 
 
@@ -135,7 +135,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         print(f"resuming after extraction {exp._resume['n']} (t = {exp.scene.time:.1f} s)")
     if cfg.threads > 1 and cfg.n0 < THREADS_PAY_FROM:
-        exp.warnings.append(f"threads = {cfg.threads} with N0 = {cfg.n0}: the threaded step pays from about "
+        exp.warnings.append(f"threads = {cfg.threads} with N0 = {cfg.n0}: the threaded step pays from "
                             f"{THREADS_PAY_FROM} spheres (docs/performance.md); below that it is slower than threads = 1")
         print(f"tiltdem: warning: {exp.warnings[-1]}", file=sys.stderr)
     cached = kernels_cached()
