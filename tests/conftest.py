@@ -17,6 +17,22 @@ from tiltdem import ContactLaw  # noqa: E402
 MASS = 2.93e-3  # kg, the paper's sphere
 RADIUS = 0.02  # m
 
+# small real runs for the analysis and figure tests: 90 spheres at 26 deg with 1 s intervals, a
+# triggered avalanche at n_c = 6 in ~3 s of wall time; and a still pile stopped after 2 extractions
+AVALANCHE = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, seed=1,
+                 max_extractions=30)
+STILL = dict(scale=1, theta=10.0, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.3, max_extractions=2)
+
+
+def make_run(tmp_path_factory, name: str, **config) -> Path:
+    """A run folder of ``config`` (RunConfig fields) in a fresh temporary folder."""
+    from tiltdem.config import RunConfig
+    from tiltdem.protocol.experiment import run_experiment
+
+    out = tmp_path_factory.mktemp(name)
+    run_experiment(RunConfig.build(**config), out)
+    return out
+
 
 @pytest.fixture(scope="session")
 def law() -> ContactLaw:

@@ -9,33 +9,24 @@ import xml.etree.ElementTree as ET
 import h5py
 import numpy as np
 import pytest
+from conftest import AVALANCHE, STILL, make_run
 
 from tiltdem.analysis.fields import contact_split, pairs_within, psi6
 from tiltdem.analysis.run import Run, RunFileError
 from tiltdem.cli import main
-from tiltdem.config import RunConfig
 from tiltdem.geometry.lattice import hexagonal_lattice
-from tiltdem.protocol.experiment import run_experiment
 
 D = 0.04
-# 90 spheres at 26 deg with 1 s intervals: a triggered avalanche at n_c = 6 in ~3 s of wall time
-AVALANCHE = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, seed=1,
-                 max_extractions=30)
-STILL = dict(scale=1, theta=10.0, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.3, max_extractions=2)
 
 
 @pytest.fixture(scope="module")
 def avalanche_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("avalanche")
-    run_experiment(RunConfig.build(**AVALANCHE), out)
-    return out
+    return make_run(tmp_path_factory, "avalanche", **AVALANCHE)
 
 
 @pytest.fixture(scope="module")
 def still_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("still")
-    run_experiment(RunConfig.build(**STILL), out)
-    return out
+    return make_run(tmp_path_factory, "still", **STILL)
 
 
 # ---------------------------------------------------------------------- perfect lattice

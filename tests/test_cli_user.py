@@ -34,6 +34,17 @@ def _percentages(err: str) -> list[int]:
     return [int(p) for p in re.findall(r"(\d+)%\|", err)]
 
 
+def _interrupted_run(tmp_path, text: str, when) -> None:
+    """A run of the TOML ``text`` into tmp_path / "r", stopped by Ctrl-C at the first progress call
+    for which ``when(info)`` is true (as a person pressing Ctrl-C there)."""
+    def stop(info):
+        if when(info):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        Experiment(RunConfig.from_toml(_toml(tmp_path, text))).run(tmp_path / "r", progress=stop)
+
+
 # ---------------------------------------------------------------- 1, 7: the progress bar
 @pytest.mark.parametrize("text", [QUICK + "max_extractions = 3\n", QUICK_ADAPTIVE + "max_extractions = 4\n",
                                   QUICK_ADAPTIVE + "theta = 30\n"], ids=["fixed", "adaptive", "adaptive-avalanche"])
@@ -69,14 +80,7 @@ def test_rate_and_eta_count_from_the_kernels_being_ready():
 
 def test_progress_bar_on_resume_restarts_its_rate(tmp_path, capsys, monkeypatch):
     out = tmp_path / "r"
-    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 4\ncheckpoint_every = 1\n"))
-
-    def stop_at_3(info):
-        if info["n"] == 3:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        Experiment(cfg).run(out, progress=stop_at_3)
+    _interrupted_run(tmp_path, QUICK + "max_extractions = 4\ncheckpoint_every = 1\n", lambda info: info["n"] == 3)
     capsys.readouterr()
     assert main(["run", "--resume", str(out)]) == 0
     io = capsys.readouterr()
@@ -174,14 +178,7 @@ def test_a_run_folder_is_never_overwritten_silently(tmp_path, capsys):
 
 def test_an_interrupted_run_folder_offers_resume(tmp_path, capsys):
     out = tmp_path / "r"
-    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 3\n"))
-
-    def stop(info):
-        if info["n"] == 1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        Experiment(cfg).run(out, progress=stop)
+    _interrupted_run(tmp_path, QUICK + "max_extractions = 3\n", lambda info: info["n"] == 1)
     assert main(["run", _toml(tmp_path, QUICK + "max_extractions = 3\n"), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert f"tiltdem run --resume {out}" in err and "(interrupted)" in err
@@ -244,14 +241,7 @@ def test_resume_says_what_is_wrong(make, message, tmp_path, capsys):
 
 def test_resume_without_checkpoint_says_so(tmp_path, capsys):
     out = tmp_path / "r"
-    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 3\n"))
-
-    def stop(info):
-        if info["stage"] == "shake":
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        Experiment(cfg).run(out, progress=stop)
+    _interrupted_run(tmp_path, QUICK + "max_extractions = 3\n", lambda info: info["stage"] == "shake")
     assert main(["run", "--resume", str(out)]) == 2
     assert "has no checkpoint: the run stopped before its first one" in capsys.readouterr().err
 
@@ -438,14 +428,7 @@ def test_an_empty_order_is_refused():
 
 def test_resume_is_offered_only_where_it_works(tmp_path, capsys):
     out = tmp_path / "r"
-    cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 3\n"))
-
-    def stop(info):
-        if info["stage"] == "shake":  # before the first checkpoint
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        Experiment(cfg).run(out, progress=stop)
+    _interrupted_run(tmp_path, QUICK + "max_extractions = 3\n", lambda info: info["stage"] == "shake")
     assert main(["run", _toml(tmp_path, QUICK + "max_extractions = 3\n"), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "(interrupted)" in err and "--resume" not in err and "--force" in err

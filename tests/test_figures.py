@@ -19,18 +19,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import AVALANCHE, STILL, make_run
 
 from tiltdem.analysis.run import Run
 from tiltdem.cli import _parser, main
 from tiltdem.config import RunConfig
-from tiltdem.protocol.experiment import run_experiment
 from tiltdem.sweeps import Catalog
 from tiltdem.sweeps.keys import run_key
 
-# 90 spheres at 26 deg with 1 s intervals: a triggered avalanche at n_c = 6 in a few seconds (as test_analysis)
-AVALANCHE = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, seed=1,
-                 max_extractions=30)
-STILL = dict(scale=1, theta=10.0, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.3, max_extractions=2)
 SINGLE_RUN = ("fig1", "fig3", "fig4", "energy")
 CATALOG = ("fig2", "fig6", "fig7", "fig8", "fig9")
 
@@ -177,16 +173,12 @@ def test_the_checks_catch_overlaps_and_blank_panels():
 # ---------------------------------------------------------------------- runs
 @pytest.fixture(scope="module")
 def avalanche_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("avalanche")
-    run_experiment(RunConfig.build(**AVALANCHE), out)
-    return out
+    return make_run(tmp_path_factory, "avalanche", **AVALANCHE)
 
 
 @pytest.fixture(scope="module")
 def still_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("still")
-    run_experiment(RunConfig.build(**STILL), out)
-    return out
+    return make_run(tmp_path_factory, "still", **STILL)
 
 
 def _with_summary(src: Path, dst: Path, **changes) -> Path:
