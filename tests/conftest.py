@@ -34,6 +34,18 @@ def make_run(tmp_path_factory, name: str, **config) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def avalanche_run(tmp_path_factory) -> Path:
+    """A run folder of AVALANCHE, one per test module (modules may write figures into it)."""
+    return make_run(tmp_path_factory, "avalanche", **AVALANCHE)
+
+
+@pytest.fixture(scope="module")
+def still_run(tmp_path_factory) -> Path:
+    """A run folder of STILL, one per test module."""
+    return make_run(tmp_path_factory, "still", **STILL)
+
+
 @pytest.fixture(scope="session")
 def law() -> ContactLaw:
     """The paper's law: kn = 1e4 N/m, kt = 0.5 kn, e = 0.7, mu = 0.7, rigid walls."""

@@ -9,7 +9,6 @@ import xml.etree.ElementTree as ET
 import h5py
 import numpy as np
 import pytest
-from conftest import AVALANCHE, STILL, make_run
 
 from tiltdem.analysis.fields import contact_split, pairs_within, psi6
 from tiltdem.analysis.run import Run, RunFileError
@@ -19,14 +18,6 @@ from tiltdem.geometry.lattice import hexagonal_lattice
 D = 0.04
 
 
-@pytest.fixture(scope="module")
-def avalanche_run(tmp_path_factory):
-    return make_run(tmp_path_factory, "avalanche", **AVALANCHE)
-
-
-@pytest.fixture(scope="module")
-def still_run(tmp_path_factory):
-    return make_run(tmp_path_factory, "still", **STILL)
 
 
 # ---------------------------------------------------------------------- perfect lattice

@@ -19,7 +19,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import AVALANCHE, STILL, make_run
 
 from tiltdem.analysis.run import Run
 from tiltdem.cli import _parser, main
@@ -171,14 +170,6 @@ def test_the_checks_catch_overlaps_and_blank_panels():
 
 
 # ---------------------------------------------------------------------- runs
-@pytest.fixture(scope="module")
-def avalanche_run(tmp_path_factory):
-    return make_run(tmp_path_factory, "avalanche", **AVALANCHE)
-
-
-@pytest.fixture(scope="module")
-def still_run(tmp_path_factory):
-    return make_run(tmp_path_factory, "still", **STILL)
 
 
 def _with_summary(src: Path, dst: Path, **changes) -> Path:
