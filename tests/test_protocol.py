@@ -13,7 +13,7 @@ import pytest
 from tiltdem.config import RunConfig
 from tiltdem.errors import NumericalInstability
 from tiltdem.measure.regime import classify
-from tiltdem.protocol.experiment import SUMMARY_KEYS, Experiment, run_experiment
+from tiltdem.protocol.experiment import STOPPED_BY, SUMMARY_KEYS, Experiment, run_experiment
 
 SHORT = dict(scale=1, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.25, max_extractions=4,
              snapshot_every=2)
@@ -35,6 +35,7 @@ def test_run_folder(short_run):
     # stopped by max_extractions: undecided unless one of the four intervals was an avalanche
     assert summary["regime"] in (None, "triggered", "instant")
     assert summary["stopped_by"] == ("max_extractions" if summary["regime"] is None else "avalanche")
+    assert summary["stopped_by"] in STOPPED_BY
     assert summary["n_extractions"] == 4
     assert summary["steps"] == round((0.2 + 0.2 + 0.1 + 4 * 0.25) / 4e-5)
     with open(out / "extractions.csv") as f:
