@@ -150,7 +150,7 @@ def test_catalog_says_what_the_run_folders_say(reference):
         summary = json.loads((run / "summary.json").read_text())
         assert summary["status"] == "completed" and summary["config_hash"] == row["config_hash"]
         assert run_key(RunConfig(**summary["config"])) == row["hash"]
-        for key in ("theta", "seed", "N0", "n_extractions", "steps"):
+        for key in ("theta", "seed", "N0", "n_extractions", "steps", "stopped_by", "n_at_r_m", "N_out_at_r_m"):
             assert summary[key] == row[key], key
         assert summary["regime"] == row["regime"] or (summary["regime"] is None and pd.isna(row["regime"]))
         for key in ("z0", "r_m", "z_c", "n_c", "n_s"):
@@ -394,3 +394,15 @@ def test_a_lost_worker_loses_nothing(reference, client, tmp_path):
     assert killed
     assert r.counts == {"pending": 0, "running": 0, "done": 6, "failed": 0}
     assert table(folder).equals(table(reference["folder"]))
+
+
+def test_an_older_catalog_gets_the_new_columns(tmp_path):
+    """A catalog written before stopped_by (and the largest migration) existed opens with them added."""
+    Catalog(tmp_path).close()
+    with sqlite3.connect(tmp_path / "catalog.sqlite") as con:
+        for column in ("stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time"):
+            con.execute(f'ALTER TABLE runs DROP COLUMN "{column}"')
+    cat = Catalog(tmp_path)
+    columns = {row[1] for row in cat.db.execute("PRAGMA table_info(runs)")}
+    cat.close()
+    assert {"stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time"} <= columns

@@ -11,8 +11,10 @@
 * one column per ``RunConfig`` field (theta, scale, mu, fence_height, kn, interval, seed, ...), so
   any parameter can be queried, and ``config`` (its JSON);
 * the summary fields of a finished run: ``N0``, ``z0``, ``z_settle``, ``N_out0``, ``n_c``, ``n_s``,
-  ``z_c``, ``r_m``, ``regime``, ``n_extractions``, ``steps``, ``sim_time``, ``wall_time``, ``version``,
-  and ``summary`` (the whole summary.json).
+  ``z_c``, ``r_m``, ``n_at_r_m``, ``N_out_at_r_m``, ``regime`` (NULL: undecided), ``stopped_by``,
+  ``n_extractions``, ``steps``, ``sim_time``, ``wall_time``, ``compile_time``, ``version``, and
+  ``summary`` (the whole summary.json). A catalog of an older tiltdem gets the new columns on opening
+  (NULL for its runs).
 
 Only the sweep's client process writes it (a single writer, holding ``catalog.lock``); every change
 is one transaction, so a killed process leaves it consistent. ``Catalog(path).frame()`` gives it as a
@@ -34,8 +36,9 @@ from .keys import key_of_config, run_key
 
 STATUSES = ("pending", "running", "done", "failed")
 RESULT_COLUMNS = {"N0": "INTEGER", "z0": "REAL", "z_settle": "REAL", "N_out0": "INTEGER", "n_c": "INTEGER",
-                  "n_s": "INTEGER", "z_c": "REAL", "r_m": "REAL", "regime": "TEXT", "n_extractions": "INTEGER",
-                  "steps": "INTEGER", "sim_time": "REAL", "wall_time": "REAL", "version": "TEXT"}
+                  "n_s": "INTEGER", "z_c": "REAL", "r_m": "REAL", "n_at_r_m": "INTEGER", "N_out_at_r_m": "INTEGER",
+                  "regime": "TEXT", "stopped_by": "TEXT", "n_extractions": "INTEGER", "steps": "INTEGER",
+                  "sim_time": "REAL", "wall_time": "REAL", "compile_time": "REAL", "version": "TEXT"}
 BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "config_hash": "TEXT", "status": "TEXT NOT NULL",
                "attempts": "INTEGER NOT NULL DEFAULT 0", "error": "TEXT", "folder": "TEXT", "worker": "TEXT",
                "submitted": "REAL", "started": "REAL", "finished": "REAL"}

@@ -152,7 +152,7 @@ def cmd_catalog(args: argparse.Namespace) -> int:
     if args.status:
         df = df[df["status"] == args.status]
     cols = [c for c in ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "z0", "n_c",
-                        "n_s", "z_c", "r_m", "regime", "wall_time", "error") if c in df.columns]
+                        "n_s", "z_c", "r_m", "regime", "stopped_by", "wall_time", "error") if c in df.columns]
     if args.csv:
         df.to_csv(args.csv, index=False)
         print(f"wrote {args.csv}")
