@@ -432,3 +432,11 @@ def test_resume_is_offered_only_where_it_works(tmp_path, capsys):
     assert main(["run", _toml(tmp_path, QUICK + "max_extractions = 3\n"), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "(interrupted)" in err and "--resume" not in err and "--force" in err
+
+
+@pytest.mark.parametrize("line,name", [("vmax = inf", "vmax"), ("trace_interval = inf", "trace_interval"),
+                                       ("theta = nan", "theta")])
+def test_toml_infinities_are_refused(line, name, tmp_path, capsys):
+    """TOML writes inf and nan; `vmax = inf` would switch the blow-up check off without a word."""
+    assert main(["run", _toml(tmp_path, line + "\n"), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert capsys.readouterr().err.strip() == f"tiltdem: error: {name}: got {line.split()[-1]}: Input should be a finite number"

@@ -406,3 +406,16 @@ def test_an_older_catalog_gets_the_new_columns(tmp_path):
     columns = {row[1] for row in cat.db.execute("PRAGMA table_info(runs)")}
     cat.close()
     assert {"stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time"} <= columns
+
+
+def test_the_estimate_knows_the_adaptive_interval():
+    """The dry-run estimate of an adaptive run: its simulated time, estimate * rate / N0 * dt, against
+    the measured runs of docs/performance.md (90 spheres: 10.5 s; 846 spheres: 35 s, both seed 1 at
+    20 deg) within 30 % (the estimate's n_c is the model's, not the run's), and far below the fixed run's."""
+    from tiltdem.sweeps.estimate import rate, run_seconds
+
+    for scale, measured in ((1, 10.5), (3, 35.0)):
+        cfg = RunConfig(scale=scale, adaptive_interval=True)
+        simulated = run_seconds(cfg) * rate(cfg.n0) / cfg.n0 * cfg.dt  # sphere-weighted: a little below
+        assert 0.7 * measured < simulated < 1.3 * measured, (scale, simulated)
+        assert run_seconds(cfg) < 0.4 * run_seconds(RunConfig(scale=scale))

@@ -73,12 +73,9 @@ def _parser() -> argparse.ArgumentParser:
 def _command_modules():
     """``register(subparsers)`` of each command family; each sets ``handler`` on its parsers."""
     from .analysis import cli as analysis_cli
+    from .sweeps import cli as sweeps_cli  # Dask is a dependency: an ImportError here is a bug to see
 
     yield analysis_cli.register
-    try:
-        from .sweeps import cli as sweeps_cli
-    except ImportError:  # sweeps need the optional Dask stack
-        return
     yield sweeps_cli.register
 
 

@@ -24,7 +24,7 @@ from .errors import ConfigError
 class RunConfig(BaseModel):
     """One run of the extraction protocol. Units in each field's description."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)  # TOML can write inf and nan
 
     # --- the system
     scale: int = Field(1, ge=1, le=50, description="system scale s; N0 = 90, 372, 846, 1512, 2370 for s = 1..5 [-]")

@@ -5,7 +5,10 @@ shake and rest, then one interval per extraction with one sphere fewer each time
 extractions is guessed from the paper: no avalanche below theta = 16 deg (every sphere extracted,
 up to ``max_extractions``), else the avalanche at the model's n_c = ln(4.27/5.22)/ln(1 - 2/N0),
 about N0/10. Instant avalanches (large theta, low mu, low fences) end much sooner, so for sweeps
-with many of them the estimate is an upper bound. ``rate`` is the single-core speed of this build,
+with many of them the estimate is an upper bound. With the adaptive interval an extraction's
+interval lasts about ``rest_min_time`` + 0.15 s (measured with rest_min_time = 0.3 s: 0.39 s a
+quiet interval at 90 spheres, 0.46 s at 846), but the avalanche's runs to the cap (``interval``).
+``rate`` is the single-core speed of this build,
 about 9e6 particle-steps/s for N0 >= 372 and 6e6 for N0 = 90 on our 2-core development machine
 (README, docs/performance.md): rate(N0) = 9.5e6 N0 / (N0 + 45).
 """
@@ -15,8 +18,10 @@ from __future__ import annotations
 import math
 
 from ..config import RunConfig
+from ..model import PAPER_Z0, PAPER_ZC, n_c_predicted
 
 LOWER_CRITICAL_ANGLE = 16.0  # deg, the paper's Fig. 2b at mu = 0.7
+ADAPTIVE_EXTRA = 0.15  # s: an adaptive interval's mean length past rest_min_time (measured, docstring)
 
 
 def rate(n0: int) -> float:
@@ -29,7 +34,7 @@ def expected_extractions(cfg: RunConfig) -> int:
     if cfg.theta < LOWER_CRITICAL_ANGLE:
         n = n0
     else:
-        n = int(math.ceil(math.log(4.27 / 5.22) / math.log(1.0 - 2.0 / n0))) if n0 > 2 else 1
+        n = int(math.ceil(n_c_predicted(PAPER_Z0, PAPER_ZC, n0))) if n0 > 2 else 1
     if cfg.max_extractions is not None:
         n = min(n, cfg.max_extractions)
     return n
@@ -38,10 +43,14 @@ def expected_extractions(cfg: RunConfig) -> int:
 def run_seconds(cfg: RunConfig) -> float:
     """Estimated wall time [s] of one run on one core."""
     n0 = cfg.n0
-    per_interval = cfg.interval / cfg.dt
     stages = (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * n0
     n = expected_extractions(cfg)
-    extraction = per_interval * (n * n0 - 0.5 * n * (n + 1))
+    if cfg.adaptive_interval:
+        per = min(cfg.interval, cfg.rest_min_time + ADAPTIVE_EXTRA)
+        avalanche = (cfg.interval - per) / cfg.dt * (n0 - n) if cfg.theta >= LOWER_CRITICAL_ANGLE else 0.0
+    else:
+        per, avalanche = cfg.interval, 0.0
+    extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1)) + avalanche
     return (stages + extraction) / rate(n0)
 
 
