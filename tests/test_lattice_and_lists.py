@@ -189,3 +189,20 @@ def test_state_leaves_out_the_scratch_and_resizes_it_on_load():
         scene.run(steps=300)
     np.testing.assert_array_equal(a.pos, b.pos)
     np.testing.assert_array_equal(a.pair_shear, b.pair_shear)
+
+
+def test_contacts_after_a_removal_keep_the_last_steps_forces(law):
+    """A removal flags a rebuild; Scene.contacts rebuilds the lists for the current positions, and
+    must still report the forces of the last step (they were zeroed by the rebuild until the next
+    step: the remaining pair showed 0 N). Exact: the same numbers, carried over."""
+    from tiltdem import Scene
+
+    sc = Scene(dt=1e-6, gravity=(0, 0, 0), contact=law)
+    sc.add_spheres([[0, 0, 0], [0.039, 0, 0], [0.078, 0, 0]], radius=0.02, mass=2.93e-3)  # 1 mm overlaps
+    sc.run(steps=1)
+    before = sc.contacts()
+    assert len(before) == 2 and (before.fn > 1.0).all()
+    sc.remove(2)
+    after = sc.contacts()
+    assert len(after) == 1 and (after.id1[0], after.id2[0]) == (0, 1)
+    assert after.fn[0] == before.fn[0] and (after.ft[0] == before.ft[0]).all()

@@ -289,7 +289,29 @@ class Scene:
         self.counters[L.C_REBUILD] = 1
 
     def refresh_neighbours(self) -> None:
-        """Rebuild the neighbour lists now if they are out of date (used before measurements)."""
+        """Rebuild the neighbour lists now if they are out of date (used before measurements),
+        keeping the last step's pair forces (a rebuild starts its pairs' fn and ft at zero, which the
+        next step would overwrite; a measurement in between, e.g. right after a removal, must still
+        see them). The trajectory does not depend on them."""
+        if self.counters[L.C_REBUILD] == 0:
+            return
+        n_old = int(self.counters[L.C_NPAIRS])
+        n = max(self.n_spheres, 1)
+        old_keys = self.pair_i[:n_old].astype(np.int64) * n + self.pair_j[:n_old]
+        order = np.argsort(old_keys)
+        old_keys, old_fn, old_ft = old_keys[order], self.pair_fn[:n_old][order], self.pair_ft[:n_old][order]
+        self._rebuild_lists()
+        if n_old == 0:
+            return
+        n_new = int(self.counters[L.C_NPAIRS])
+        keys = self.pair_i[:n_new].astype(np.int64) * n + self.pair_j[:n_new]
+        at = np.minimum(np.searchsorted(old_keys, keys), n_old - 1)
+        found = np.flatnonzero(old_keys[at] == keys)
+        self.pair_fn[found] = old_fn[at[found]]
+        self.pair_ft[found] = old_ft[at[found]]
+
+    def _rebuild_lists(self) -> None:
+        """Rebuild the pair and plate lists (growing the pair arrays as needed)."""
         while self.counters[L.C_REBUILD] != 0:
             ok, needed = L.rebuild(self.pos, self.radius, self.active, self.pos_at_build, self.fparams[L.F_SKIN],
                                    self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn,
