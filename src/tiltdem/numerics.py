@@ -11,6 +11,7 @@ Also here: the guard against stale caches of edited callees, the threading layer
 the helper that builds one kernel both serial and threaded.
 """
 
+import ast
 import hashlib
 import os
 import types
@@ -22,16 +23,47 @@ from numba import njit
 KERNEL = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
+def kernel_sources(package: Path) -> list[Path]:
+    """The package's files that define Numba kernels (they mention ``njit`` or
+    ``serial_and_threaded``) and every package file they import, directly or not (a kernel reads
+    the globals of the modules it imports, e.g. index constants, and Numba freezes them into the
+    compiled code). Found by reading the sources: no import runs."""
+    files = {p.resolve() for p in package.rglob("*.py") if "__pycache__" not in p.parts}
+    todo = [p for p in files if ("njit" in (text := p.read_text())) or "serial_and_threaded" in text]
+    found: set[Path] = set()
+    while todo:
+        path = todo.pop()
+        if path in found:
+            continue
+        found.add(path)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or node.level == 0:
+                continue
+            base = path.parent
+            for _ in range(node.level - 1):
+                base = base.parent
+            parts = node.module.split(".") if node.module else []
+            stems = [base.joinpath(*parts)] if parts else []
+            stems += [base.joinpath(*parts, alias.name) for alias in node.names]  # `from . import energy`
+            for stem in stems:
+                for candidate in (stem.with_suffix(".py"), stem / "__init__.py"):
+                    if candidate.resolve() in files:
+                        todo.append(candidate.resolve())
+    return sorted(found)
+
+
 def drop_stale_kernel_caches(package: Path = Path(__file__).resolve().parent) -> bool:
-    """Delete the package's Numba cache files if any of its sources changed since they were written.
+    """Delete the package's Numba cache files if any kernel source changed since they were written.
 
     Numba checks only the file of each cached function, not the files of the functions it calls
     (a kernel in loop.py keeps running an old copy of a kernel edited in passes.py). A stamp of
-    all sources in ``__pycache__/kernels.stamp`` catches that. Returns True if caches were dropped.
-    A read-only installation is left alone (its sources do not change), and so are caches that
-    NUMBA_CACHE_DIR puts elsewhere."""
+    the kernel sources (``kernel_sources``: the kernels' files and what they import) in
+    ``__pycache__/kernels.stamp`` catches that; editing the CLI or a figure keeps the caches.
+    Returns True if caches were dropped. A read-only installation is left alone (its sources do
+    not change), and so are caches that NUMBA_CACHE_DIR puts elsewhere."""
+    package = package.resolve()
     digest = hashlib.sha1()
-    for path in sorted(package.rglob("*.py")):
+    for path in kernel_sources(package):
         digest.update(str(path.relative_to(package)).encode())
         digest.update(path.read_bytes())
     stamp = package / "__pycache__" / "kernels.stamp"
