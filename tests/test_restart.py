@@ -174,3 +174,23 @@ def test_cli_interval_adaptive(tmp_path, capsys):
         main(["run", "--interval", "soon", "--quiet"])
     assert stop.value.code == 2
     assert "interval must be a number or 'adaptive'" in capsys.readouterr().err
+
+
+def test_resume_after_an_avalanche_keeps_its_frames(tmp_path):
+    """With stop_after_avalanche = false the run goes on after an avalanche, whose frames were
+    written before the next checkpoint: a resume from that checkpoint keeps them (it deleted every
+    frame) and the folder ends as the uninterrupted run's, bit for bit. A threshold of 0.3 makes the
+    first slide (29 of 85 spheres, extraction 5) an avalanche that leaves a pile to go on with."""
+    cfg = dict(FAST, stop_after_avalanche=False, avalanche_threshold=0.3)
+    ref = tmp_path / "ref"
+    result = run_experiment(RunConfig.build(**cfg), ref)
+    n_c = result.summary["n_c"]
+    assert n_c is not None and result.summary["n_extractions"] > n_c
+    out = tmp_path / "cut"
+    t_next = 0.5 + 0.5 + 0.3 + n_c * 1.0  # the start of interval n_c + 1
+    with pytest.raises(Stop):
+        Experiment(RunConfig.build(**cfg)).run(out, progress=crash_in_interval(n_c + 1, t_next + 0.3))
+    with h5py.File(out / "run.h5") as h5:
+        assert len(h5["frames"]) > 0  # the avalanche's frames were written before the crash
+    Experiment.resume(out).run(out)
+    _same_run(ref, out)

@@ -266,8 +266,11 @@ class Experiment:
         if out is not None:
             if self._resume is not None:
                 header = (cfg.model_dump_json(), cfg.config_hash(), __version__)
+                # frames are written at an avalanche: those of one before the checkpoint are final
+                avalanches = [r["step"] for r in self.rows if r["r"] > cfg.avalanche_threshold]
                 self.writer = RunWriter.reopen(out, len(self.rows), self.scene.time,
-                                               fallback={"header": header, "rows": self.rows})
+                                               fallback={"header": header, "rows": self.rows},
+                                               frames_until_step=avalanches[-1] if avalanches else -1)
             else:
                 self.writer = RunWriter(out, cfg.model_dump_json(), cfg.config_hash(), __version__)
             self.runlog = RunLog(out, append=self._resume is not None)

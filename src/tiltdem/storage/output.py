@@ -167,10 +167,13 @@ class RunWriter:
         self.h5.flush()
 
     @classmethod
-    def reopen(cls, folder: str | Path, n_rows: int, t: float, fallback: dict[str, Any] | None = None) -> "RunWriter":
+    def reopen(cls, folder: str | Path, n_rows: int, t: float, fallback: dict[str, Any] | None = None,
+               frames_until_step: int = -1) -> "RunWriter":
         """Continue writing an interrupted run folder from a checkpoint: keep the first ``n_rows``
-        table rows, the snapshots of those extractions and the trace up to time ``t`` [s]; drop what
-        was written after the checkpoint (it will be computed again, identically). If run.h5 cannot
+        table rows, the snapshots of those extractions, the frames of steps up to
+        ``frames_until_step`` (those written at an avalanche before the checkpoint; -1: none) and the
+        trace up to time ``t`` [s]; drop what was written after the checkpoint (it will be computed
+        again, identically). If run.h5 cannot
         be opened, ``fallback`` = {"header": (config_json, config_hash, version), "rows": [...]} makes a
         new one."""
         self = cls.__new__(cls)
@@ -203,7 +206,8 @@ class RunWriter:
             if int(self.h5["snapshots"][name].attrs["n"]) > last_n:
                 del self.h5["snapshots"][name]
         for name in list(self.h5["frames"]):
-            del self.h5["frames"][name]
+            if int(self.h5["frames"][name].attrs["step"]) > frames_until_step:
+                del self.h5["frames"][name]
         tr = self.h5["trace"]
         keep = int(np.searchsorted(tr["t"][()], t + 1e-9, side="right"))
         for c in tr:
