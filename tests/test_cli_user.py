@@ -440,3 +440,18 @@ def test_toml_infinities_are_refused(line, name, tmp_path, capsys):
     """TOML writes inf and nan; `vmax = inf` would switch the blow-up check off without a word."""
     assert main(["run", _toml(tmp_path, line + "\n"), "--out", str(tmp_path / "r"), "--quiet"]) == 2
     assert capsys.readouterr().err.strip() == f"tiltdem: error: {name}: got {line.split()[-1]}: Input should be a finite number"
+
+
+def test_resume_of_a_checkpoint_from_another_build_says_so(tmp_path, capsys):
+    """A checkpoint whose config has a parameter this tiltdem does not know (renamed or removed):
+    a one-line error, no pydantic traceback."""
+    from tiltdem.storage.checkpoint import read_checkpoint, write_checkpoint
+
+    out = tmp_path / "r"
+    _interrupted_run(tmp_path, QUICK + "max_extractions = 3\n", lambda info: info["n"] == 1)
+    scene, meta, recent, frames = read_checkpoint(out)
+    meta["config"]["tilt"] = 20.0  # a parameter of another build
+    write_checkpoint(out, scene, meta, recent, frames)
+    assert main(["run", "--resume", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "does not fit this tiltdem (parameters: tilt)" in err

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from pydantic import ValidationError
 
 from .. import __version__
 from ..config import RunConfig
@@ -439,7 +440,12 @@ class Experiment:
         if meta["version"] != __version__:
             raise CheckpointError(f"{folder}: checkpoint written by tiltdem {meta['version']}, this is {__version__}: "
                                   "an exact restart needs the same version; start the run again")
-        stored = RunConfig(**meta["config"])
+        try:
+            stored = RunConfig(**meta["config"])
+        except ValidationError as exc:
+            bad = ", ".join(str(e["loc"][0]) for e in exc.errors() if e.get("loc"))
+            raise CheckpointError(f"{folder}: the checkpoint's config does not fit this tiltdem (parameters: {bad}): "
+                                  "written by another build; start the run again") from None
         if stored.config_hash() != meta["config_hash"]:
             raise CheckpointError(f"{folder}: checkpoint's config does not match its hash: damaged, or written by "
                                   "an older build with other run parameters; start the run again")
