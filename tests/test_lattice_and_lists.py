@@ -206,3 +206,22 @@ def test_contacts_after_a_removal_keep_the_last_steps_forces(law):
     after = sc.contacts()
     assert len(after) == 1 and (after.id1[0], after.id2[0]) == (0, 1)
     assert after.fn[0] == before.fn[0] and (after.ft[0] == before.ft[0]).all()
+
+
+def test_a_pair_list_overflow_keeps_the_callbacks_on_their_grid(law):
+    """A 5 x 5 grid of spheres 1.5 d apart contracts onto itself; the pair list, allocated for 16
+    pairs, overflows part way through a chunk. Scene.run grows it and finishes that chunk, so the
+    callback still comes every `chunk` steps (before, the rest of the run was off the grid and the
+    experiment's frames and trace flushes, which fire on it, stopped)."""
+    from tiltdem import Scene
+
+    d = 0.04
+    grid = np.array([[1.5 * d * i, 1.5 * d * j, 0.0] for i in range(5) for j in range(5)])
+    centre = grid.mean(axis=0)
+    sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law)
+    sc.add_spheres(grid, radius=d / 2, mass=2.93e-3, velocities=-(grid - centre) * 10.0)  # 0.85 m/s at the corners
+    sc._alloc_pairs(16)
+    seen = []
+    sc.run(steps=6000, chunk=100, callback=lambda s: seen.append(s.step) and False)
+    assert sc.pair_i.shape[0] > 16, "the list never overflowed: no test"
+    assert seen == list(range(100, 6001, 100))

@@ -354,14 +354,17 @@ class Scene:
         remaining = int(steps)
         total = remaining
         chunk = remaining if chunk <= 0 else chunk
+        into_chunk = 0  # steps done of the current chunk (a pair-list overflow stops the loop inside one)
         while remaining > 0:
-            todo = min(chunk, remaining)
+            todo = min(chunk - into_chunk, remaining)
             done = self._run_compiled(todo)
             remaining -= done
+            into_chunk += done
             status = int(self.counters[L.C_STATUS])
-            if status == L.PAIRS_FULL:
+            if status == L.PAIRS_FULL:  # grow the lists and finish the same chunk: callbacks stay on the grid
                 self._grow_pairs(int(self.counters[L.C_BAD]))
                 continue
+            into_chunk = 0
             if status == L.UNSTABLE:
                 i = int(self.counters[L.C_BAD])
                 raise NumericalInstability(
