@@ -225,3 +225,18 @@ def test_a_pair_list_overflow_keeps_the_callbacks_on_their_grid(law):
     sc.run(steps=6000, chunk=100, callback=lambda s: seen.append(s.step) and False)
     assert sc.pair_i.shape[0] > 16, "the list never overflowed: no test"
     assert seen == list(range(100, 6001, 100))
+
+
+def test_scene_trace_every_records_without_enable_trace(law):
+    """Scene(trace_every=k) records a trace row every k steps (it recorded nothing unless
+    enable_trace was called too): time, kinetic energy (conserved in free flight), active count."""
+    from tiltdem import Scene
+
+    sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law, trace_every=10)
+    sc.add_spheres([[0, 0, 0], [0.1, 0, 0]], radius=0.02, mass=2.93e-3, velocities=[[1.0, 0, 0], [0, 0, 0]])
+    sc.run(steps=100)
+    rows = sc.trace_rows()
+    assert rows.shape[0] == 10
+    np.testing.assert_allclose(rows[:, 0], np.arange(1, 11) * 10 * 1e-5, rtol=1e-12)
+    np.testing.assert_allclose(rows[:, 1], 0.5 * 2.93e-3 * 1.0, rtol=1e-12)
+    assert (rows[:, 2] == 2).all()

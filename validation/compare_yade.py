@@ -5,8 +5,9 @@
 Runs validation/yade_initial_state.py under YADE (one thread) and tiltdem with the same contact
 coefficients for every contact (``wall_mass = "yade"``: YADE has one coefficient set, so walls get
 the sphere-sphere c_n and c_t). Prints the mean lateral coordination z0, the histogram of z_i, and
-how far the final positions are apart. The two codes sum forces in different orders, so after 4 s of
-dynamics the states agree statistically, not bit for bit.
+how far the final positions are apart. The two codes sum forces in different orders, so the states
+are not bit for bit the same; measured, they agree to 1e-13 to 6e-11 d in every position, with the
+same coordination of every sphere (the golden data of tests/yade/, checked by the tests).
 """
 
 from __future__ import annotations

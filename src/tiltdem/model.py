@@ -1,4 +1,4 @@
-"""The paper's statistical model of the extractions (paper eqs. 4-7; experiment.md).
+"""The paper's statistical model of the extractions (paper eqs. 4-7; docs/physics.md).
 
 Each extraction takes one sphere and, on average, two contacts from the spheres inside, so
 
@@ -21,7 +21,7 @@ import numpy as np
 
 PHI_HE = math.pi / (2.0 * math.sqrt(3.0))  # packing fraction of the perfect hexagonal monolayer
 
-# the paper's values (experiment.md, "The paper's results")
+# the paper's values (its text and figures; docs/physics.md)
 PAPER_Z0 = 5.22
 PAPER_ZC = 4.27
 PAPER_ZC_MIN = 3.98

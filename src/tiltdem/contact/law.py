@@ -1,7 +1,7 @@
 """The linear viscoelastic contact law with incremental tangential spring and Coulomb cap.
 
 Small Numba functions of scalars only, inlined into the force kernels. They follow YADE's
-``Law2_ScGeom_ViscElPhys_Basic`` step by step (contact-law.md, section 2):
+``Law2_ScGeom_ViscElPhys_Basic`` step by step (docs/physics.md, "Contact law"):
 
 1. the stored tangential spring is rotated with the contact (``rotate_shear``);
 2. it is incremented by kt dt v_s, with v_s the tangential relative velocity at the contact point;

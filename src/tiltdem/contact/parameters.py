@@ -162,6 +162,6 @@ class ContactLaw:
         """Largest time step [s] we accept: ``fraction`` of the shortest half period pi/omega_max.
 
         YADE's explicit scheme was measured stable to 0.2 tc and marginal at 0.3 tc
-        (contact-law.md, section 5); 0.2 of the stiffest half period keeps that margin.
+        (docs/physics.md, "Integration"); 0.2 of the stiffest half period keeps that margin.
         """
         return fraction * math.pi / self.max_frequency(mass)

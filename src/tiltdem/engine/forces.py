@@ -1,6 +1,6 @@
 """Contact detection and forces for one time step: sphere-sphere, sphere-floor, sphere-plate.
 
-Geometry follows YADE's ScGeom functors (contact-law.md, section 3); the force comes from
+Geometry follows YADE's ScGeom functors (docs/physics.md, "Contact law"); the force comes from
 ``contact.law``. The normal points from body 1 to body 2 and the force returned by the law acts on
 body 2. Walls (floor, plates) are always body 1, the sphere body 2.
 

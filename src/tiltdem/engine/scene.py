@@ -66,7 +66,8 @@ class Scene:
     Parameters: dt [s]; gravity [m/s^2] (3); contact: the law's coefficients; skin [m] of the
     Verlet lists (default 0.2 R of the first spheres added); cundall: YADE's global damping lambda
     (0 = off); vmax [m/s]: a sphere faster than this stops the run as unstable; trace_every: record
-    (t, kinetic energy, active count) every so many steps (0 = off); threads: Numba threads for the
+    (t, kinetic energy, active count) every so many steps (0 = off; up to TRACE_CAPACITY rows, read
+    with ``trace_rows()``); threads: Numba threads for the
     step (> 1 selects the threaded passes of ``engine.passes``, which give the same bits;
     ``split_kernels`` forces the choice); energy_balance: keep the energy balance
     (``engine.energy``, ``energy_terms()``; costs time, leaves the trajectory as it is).
@@ -83,7 +84,6 @@ class Scene:
         # the threaded passes (engine.passes) for threads > 1; on request also with one thread
         self.counters[L.C_SPLIT] = int(self.threads > 1 if split_kernels is None else split_kernels)
         self.counters[L.C_REBUILD] = 1
-        self.counters[L.C_TRACE_EVERY] = trace_every
         self.counters[L.C_ENERGY] = int(bool(energy_balance))
         self.energy = EN.new_accumulators()
         self.fparams = np.zeros(L.N_FPARAMS)
@@ -104,6 +104,8 @@ class Scene:
         self._alloc_plate_state()
         self._alloc_pairs(0)
         self.trace = np.full((0, L.N_TRACE), np.nan)
+        if trace_every > 0:
+            self.enable_trace(trace_every, self.TRACE_CAPACITY)
 
     # ------------------------------------------------------------------ allocation
     def _alloc_spheres(self, n: int) -> None:
@@ -335,6 +337,12 @@ class Scene:
     def time(self) -> float:
         return self.step * self.dt
 
+    TRACE_CAPACITY = 20_000  # rows of the trace that Scene(trace_every=...) keeps (then it stops; see enable_trace)
+
+    def trace_rows(self) -> np.ndarray:
+        """The trace rows recorded so far (``loop.TRACE_COLUMNS``), a copy."""
+        return self.trace[:int(self.counters[L.C_TRACE_N])].copy()
+
     def enable_trace(self, every: int, capacity: int) -> None:
         """Record (t, kinetic energy, active count, the energy balance's terms) every ``every``
         steps, up to ``capacity`` rows (``loop.TRACE_COLUMNS``; the energy terms NaN unless tracked)."""
@@ -458,7 +466,8 @@ class Scene:
         return out
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore ``state()``; refuses arrays that do not belong to this scene."""
+        """Restore ``state()``: refuses a state that lacks one of this scene's arrays or whose arrays
+        have another dtype or shape (pair capacity aside); keys it does not know are ignored."""
         mine = set(self._arrays()) - set(self.SCRATCH)
         missing = mine - set(state)
         if missing:

@@ -244,8 +244,8 @@ def figure4(run: Run, out: str | Path, count: int = 6, pdf: bool = False) -> lis
         raise FigureError(f"{run.folder}: no avalanche in this run ({outcome_text(run)}), nothing to show")
     frames = run.collapse_frames()
     if not frames:
-        raise FigureError(f"{run.folder}: no collapse frames stored (run made with collapse_intervals = 0 or "
-                          "by tiltdem < 0.2)")
+        raise FigureError(f"{run.folder}: no collapse frames stored (run made with collapse_intervals = 0, or "
+                          "by a tiltdem that did not store them)")
     ke = [float((f.velocity ** 2).sum()) for f in frames]
     states = [frames[k] for k in collapse_pick(ke, count)]
     t0 = run.t_onset or 0.0

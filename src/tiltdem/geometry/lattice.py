@@ -1,4 +1,4 @@
-"""The hexagonal monolayer and its fence (experiment.md, "The box, the lattice and the fence").
+"""The hexagonal monolayer and its fence (docs/physics.md, "Geometry").
 
 Plane frame: x across the slope, y up the slope, z normal to the floor (floor z = 0). For scale s
 there are 12 s rows along x, alternating 8 s and 8 s - 1 spheres, the first (downhill) row long;

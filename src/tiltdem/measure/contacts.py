@@ -1,7 +1,7 @@
 """Per-sphere coordination number z_i and elastic energy E_i, counting lateral contacts only.
 
 Lateral contacts are sphere-sphere and sphere-fence (plate) contacts, never the floor. A contact
-counts while its overlap delta > ``threshold`` (default 0; experiment.md). Its elastic energy is
+counts while its overlap delta > ``threshold`` (default 0; docs/physics.md, "Protocol"). Its elastic energy is
 (1/2) kn delta^2 (the paper's definition; the tangential spring is not counted). E_i takes half of
 each of its sphere-sphere contacts' energy and all of its fence contacts'.
 """

@@ -1,4 +1,4 @@
-"""Regime and critical values from the per-extraction table (experiment.md, "Regimes").
+"""Regime and critical values from the per-extraction table (docs/physics.md, "Protocol").
 
 * r(n) = N_out(n) / N_in(n); r_m = max_n r(n).
 * Avalanche: r(n) > threshold (0.8); n_c = the first such n. Instant if n_c = 0, triggered if n_c > 0,

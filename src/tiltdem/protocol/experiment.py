@@ -1,7 +1,7 @@
 """The paper's experiment: settle, shake, rest, then extract one sphere at a time until the avalanche.
 
 ``build_scene(config)`` makes the tilted box with its lattice; ``Experiment(config).run(out)`` runs
-the protocol of experiment.md and writes the run folder. Time line (defaults):
+the paper's protocol (docs/physics.md, "Protocol") and writes the run folder. Time line (defaults):
 
     0 s ─ settle ─ 1 s ─ shake ─ 3 s ─ rest ─ 4 s ─ extraction 1 ─ 7 s ─ extraction 2 ─ ...
 
