@@ -75,7 +75,7 @@ def outcome_text(run: Run) -> str:
     return text
 
 
-def _title_state(run: Run, st: State) -> str:
+def _title_state(st: State) -> str:
     if st.kind == "frame":
         return f"n = {st.n}, t = {st.t:.1f} s (collapse)"
     return f"n = {st.n}"
@@ -122,7 +122,7 @@ def figure1(run: Run, out: str | Path, pdf: bool = False) -> list[Path]:
             draw.frame_axes(ax, fence, d)
             ax.set_xlabel("x / d (across the slope)")
             ax.set_ylabel("y / d (up the slope)")
-            ax.set_title(f"{label}\n{_title_state(run, st)}")
+            ax.set_title(f"{label}\n{_title_state(st)}")
         fig.suptitle(f"Figure 1: N0 = {cfg.n0} spheres, {deg(cfg.theta)}, seed {cfg.seed}\n{outcome_text(run)}",
                      y=1.06)
     return save(fig, out, pdf)
@@ -200,7 +200,7 @@ def field_maps(run: Run, states: Sequence[State], title: str, out: str | Path, p
                 ax.text(0.5, 0.5, "no sphere left", transform=ax.transAxes, ha="center", va="center",
                         fontsize=8, color="0.4")
             if row == 0:
-                ax.set_title(labels[col] if labels else _title_state(run, st), fontsize=9)
+                ax.set_title(labels[col] if labels else _title_state(st), fontsize=9)
             if col == k - 1:
                 cb = fig.colorbar(coll, ax=axes[row, :].tolist(), fraction=0.02, pad=0.01)
                 cb.set_label("z_i" if row == 0 else "E_i [J]")

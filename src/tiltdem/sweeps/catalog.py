@@ -31,6 +31,8 @@ import typing
 from pathlib import Path
 from typing import Any, Iterable
 
+import numpy as np
+
 from ..config import RunConfig
 from .keys import key_of_config, run_key
 
@@ -68,8 +70,8 @@ def catalog_path(where: str | Path) -> Path:
 def hydrostatic_pressure(n0: int, mass: float, gravity: float, theta_deg: float, width: float,
                          diameter: float) -> float:
     """P [Pa]: the weight of the monolayer along the slope, N0 m g sin(theta), carried by the downhill
-    cross-section of the layer, W x d (docs/sweeps.md)."""
-    return n0 * mass * gravity * math.sin(math.radians(theta_deg)) / (width * diameter)
+    cross-section of the layer, W x d (docs/sweeps.md). Numbers or arrays (catalog columns)."""
+    return n0 * mass * gravity * np.sin(np.radians(theta_deg)) / (width * diameter)
 
 
 class Catalog:
@@ -168,7 +170,6 @@ class Catalog:
             rel = str(folder)
         values = {k: summary.get(k) for k in RESULT_COLUMNS}
         values["config_hash"] = summary.get("config_hash")
-        values["N0"] = values["N0"] if values["N0"] is not None else summary.get("config", {}).get("N0")
         for k in ("z0", "z_settle", "z_c", "r_m", "sim_time", "wall_time"):
             v = values[k]
             values[k] = None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
@@ -262,15 +263,13 @@ class Catalog:
 
 def add_derived(df):
     """Columns the figures use: W_d = 8 s, P (hydrostatic pressure at the bottom) and kn/(P d)."""
-    import numpy as np
-
     if df.empty:
         for c in ("W_d", "P", "kn_Pd"):
             df[c] = pd_float(df)
         return df
     df["W_d"] = 8 * df["scale"]
     width = df["W_d"] * df["diameter"]
-    df["P"] = df["N0"] * df["mass"] * df["gravity"] * np.sin(np.radians(df["theta"])) / (width * df["diameter"])
+    df["P"] = hydrostatic_pressure(df["N0"], df["mass"], df["gravity"], df["theta"], width, df["diameter"])
     df["kn_Pd"] = df["kn"] / (df["P"] * df["diameter"])
     return df
 
