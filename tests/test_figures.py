@@ -449,3 +449,24 @@ def test_figure_help_is_complete_and_true(command, capsys):
     name = "movie_COLOUR.mp4" if command == "movie" else f"{command}.png"
     where = {"fig5": "FIRST_RUN/figures", **{c: "FOLDER/figures" for c in CATALOG}}.get(command, "RUN/figures")
     assert f"{where}/{name}" in text
+
+
+def test_tiltdem_leaves_the_matplotlib_backend_alone(tmp_path):
+    """Importing the figure code and drawing a figure choose no backend (it set Agg at import, which
+    broke a notebook's inline plots): the figures are Figure objects on their own Agg canvas."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import matplotlib; import tiltdem.figures.runs, tiltdem.figures.movie, tiltdem.sweeps.figures, tiltdem.cli\n"
+            "from tiltdem.figures.style import figure, save\n"
+            "fig, ax = figure(1, 2); ax[0].plot([0, 1]); save(fig, 'x.png')\n"
+            "print(matplotlib.rcParams._get_backend_or_none())")
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    import tiltdem
+
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(tiltdem.__file__).parents[1]), env.get("PYTHONPATH", "")])
+    out = subprocess.run([sys.executable, "-c", code.replace("'x.png'", repr(str(tmp_path / "x.png")))],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "None"

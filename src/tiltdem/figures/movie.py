@@ -45,9 +45,9 @@ class MovieFigure:
     the frame as an (h, w, 3) uint8 array. ``fig`` is the matplotlib Figure (closed by ``close``)."""
 
     def __init__(self, run: Run, states: list[State], colour: Colouring = "z", dpi: int = 100, width_px: int = 800):
-        import matplotlib.pyplot as plt
+        import matplotlib
 
-        from .style import RC
+        from .style import RC, new_figure
 
         if colour not in ("z", "E", "random"):
             raise ValueError(f"colour must be 'z', 'E' or 'random', got {colour!r}")
@@ -59,8 +59,8 @@ class MovieFigure:
         self.size = (_even(width_px), _even(_even(width_px) * (span_y / span_x) * 0.86 + 90))
         w_px, h_px = self.size
         self.e_norm = draw.energy_norm([s.E for s in states[:: max(1, len(states) // 50)]])
-        with plt.rc_context(RC):
-            self.fig = fig = plt.figure(figsize=(w_px / dpi, h_px / dpi), dpi=dpi)
+        with matplotlib.rc_context(RC):
+            self.fig = fig = new_figure(figsize=(w_px / dpi, h_px / dpi), dpi=dpi)
             self.ax = ax = fig.add_axes((0.02, 0.02, 0.80, 0.86))
             cax = fig.add_axes((0.85, 0.15, 0.03, 0.6))
             draw.fence_top(ax, fence, d)
@@ -68,11 +68,11 @@ class MovieFigure:
             ax.set_xticks([])
             ax.set_yticks([])
             if colour == "z":
-                sm = plt.cm.ScalarMappable(norm=draw.Z_NORM, cmap=draw.Z_CMAP)
+                sm = matplotlib.cm.ScalarMappable(norm=draw.Z_NORM, cmap=draw.Z_CMAP)
                 cb = fig.colorbar(sm, cax=cax, ticks=range(7))
                 cb.set_label("z_i (lateral contacts)")
             elif colour == "E":
-                sm = plt.cm.ScalarMappable(norm=self.e_norm, cmap="viridis")
+                sm = matplotlib.cm.ScalarMappable(norm=self.e_norm, cmap="viridis")
                 cb = fig.colorbar(sm, cax=cax)
                 cb.set_label("E_i [J]")
             else:
@@ -103,9 +103,7 @@ class MovieFigure:
         return np.ascontiguousarray(np.asarray(self.fig.canvas.buffer_rgba())[:, :, :3])
 
     def close(self) -> None:
-        import matplotlib.pyplot as plt
-
-        plt.close(self.fig)
+        self.fig.clear()
 
 
 def write_movie(run: Run, out: str | Path, colour: Colouring = "z", fps: float = 10.0, dpi: int = 100,

@@ -84,9 +84,9 @@ def _title_state(st: State) -> str:
 def figure1(run: Run, out: str | Path, pdf: bool = False) -> list[Path]:
     """Figure 1 (b-e): global tilted view at n = 0, after the first and second extraction, and at
     the avalanche; spheres randomly coloured (fixed per sphere). The title says how the run ended."""
-    import matplotlib.pyplot as plt
+    import matplotlib
 
-    from .style import RC
+    from .style import RC, new_figure
 
     cfg = run.config
     d, fence = cfg.diameter, run.fence
@@ -97,9 +97,9 @@ def figure1(run: Run, out: str | Path, pdf: bool = False) -> list[Path]:
     if run.n_c is not None and run.n_c > 0:
         st = run.state_at(run.n_c)
         panels.append((f"(e) avalanche after n = {run.n_c} extractions", st))
-    with plt.rc_context(RC):
+    with matplotlib.rc_context(RC):
         widths = [1.7] + [1.0] * (len(panels) - 1)
-        fig = plt.figure(figsize=(4.0 * sum(widths), 4.6))
+        fig = new_figure(figsize=(4.0 * sum(widths), 4.6))
         grid = fig.add_gridspec(1, len(panels), width_ratios=widths, wspace=0.3)
         for k, (label, st) in enumerate(panels):
             if k == 0:

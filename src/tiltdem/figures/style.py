@@ -1,13 +1,17 @@
-"""Shared look of tiltdem's figures and how they are saved (PNG, and PDF on request)."""
+"""Shared look of tiltdem's figures and how they are saved (PNG, and PDF on request).
+
+Figures are ``matplotlib.figure.Figure`` objects drawn on their own Agg canvas, never through
+pyplot's figure manager: no backend is chosen at import or at use, so importing tiltdem keeps a
+notebook's inline plots, and a figure needs no screen. In a notebook, ``display(fig)`` shows one.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")  # figures are files; no screen needed
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 RC = {
     "figure.dpi": 100,
@@ -43,10 +47,23 @@ def regime_name(regime) -> str:
     return str(regime)
 
 
-def figure(*args, **kwargs):
-    """``plt.subplots`` with tiltdem's style."""
-    with plt.rc_context(RC):
-        return plt.subplots(*args, **kwargs)
+SUBPLOT_KEYS = ("sharex", "sharey", "squeeze", "width_ratios", "height_ratios", "subplot_kw", "gridspec_kw")
+
+
+def new_figure(**kwargs) -> Figure:
+    """A Figure with tiltdem's style on its own Agg canvas (``kwargs``: Figure's, e.g. figsize, dpi)."""
+    with matplotlib.rc_context(RC):
+        fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def figure(nrows: int = 1, ncols: int = 1, **kwargs):
+    """(figure, axes) as ``plt.subplots`` gives them, with tiltdem's style, without pyplot."""
+    sub = {k: kwargs.pop(k) for k in SUBPLOT_KEYS if k in kwargs}
+    with matplotlib.rc_context(RC):
+        fig = new_figure(**kwargs)
+        return fig, fig.subplots(nrows, ncols, **sub)
 
 
 def save(fig, out: str | Path, pdf: bool = False) -> list[Path]:
@@ -54,10 +71,9 @@ def save(fig, out: str | Path, pdf: bool = False) -> list[Path]:
     out = Path(out).with_suffix(".png")
     out.parent.mkdir(parents=True, exist_ok=True)
     written = [out]
-    with plt.rc_context(RC):
+    with matplotlib.rc_context(RC):
         fig.savefig(out, bbox_inches="tight")
         if pdf:
             fig.savefig(out.with_suffix(".pdf"), bbox_inches="tight")
             written.append(out.with_suffix(".pdf"))
-    plt.close(fig)
     return written
