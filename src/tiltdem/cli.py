@@ -147,8 +147,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             if bar is not None:
                 bar.close(finished=sys.exc_info()[0] is None)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: partial results kept in {out}; continue with `tiltdem run --resume {out}`",
-              file=sys.stderr)
+        then = (f"continue with `tiltdem run --resume {out}`" if (out / "checkpoint.npz").exists() else
+                "no checkpoint yet (the first comes after the initial stage): run it again with --force")
+        print(f"\ninterrupted: partial results kept in {out}; {then}", file=sys.stderr)
         return 130
     except ExtractionOrderError as exc:
         print(f"tiltdem: error: extraction_order: {exc}. Partial results in {out}", file=sys.stderr)
