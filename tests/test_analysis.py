@@ -135,7 +135,12 @@ def test_fields_command(avalanche_run, tmp_path, capsys):
     assert main(["fields", str(avalanche_run), "--n", "0", "--out", str(out)]) == 0
     df = pd.read_csv(out)
     assert len(df) == 90 and {"id", "z", "E", "psi6", "in_row", "inter_row", "fence"} <= set(df.columns)
-    assert (df["in_row"] + df["inter_row"] + df["fence"] == df["z"]).all()
+    # the split's counts against the run's own z_i (the kernel's count, stored in the snapshot), and
+    # the lattice's geometry: at most 2 neighbours in a row and 4 in the rows above and below
+    snap = Run(avalanche_run).snapshot(0)
+    split = df.set_index("id").loc[snap.id]
+    np.testing.assert_array_equal((split["in_row"] + split["inter_row"] + split["fence"]).to_numpy(), snap.z)
+    assert (df["in_row"] <= 2).all() and (df["inter_row"] <= 4).all() and (df["in_row"] == 2).any()
 
 
 def test_movie(avalanche_run, tmp_path):

@@ -62,10 +62,14 @@ def test_bookkeeping(short_run):
     for prev, row in zip(rows, rows[1:]):
         # N_in(n) counts the spheres inside just after extraction n, without the extracted one
         assert row["N_in"] <= prev["N_active"] - 1
-        assert row["r"] == pytest.approx(row["N_out"] / row["N_in"])
-    # 4 intervals of 0.25 s at 0.5 m/s: each extracted sphere rose one diameter (0.08 s) and left
-    assert rows[-1]["N_active"] == 90 - 4 - sum(r["N_out"] for r in rows)
-    assert 0.0 < rows[0]["z_mean"] <= 6.0  # the short shake here compacts little; see the slow tests
+        # an interval of 0.25 s at 0.5 m/s: the extracted sphere rose one diameter (0.08 s) and left,
+        # and every sphere counted in N_out left the scene: the active count says so independently
+        assert prev["N_active"] - row["N_active"] == 1 + row["N_out"]
+    # z_mean of a row is the mean z_i of the spheres inside in that extraction's snapshot
+    assert len(result.snapshots) == len(rows)  # snapshot_every = 1
+    for snap in result.snapshots:
+        row = rows[snap["n"]]
+        assert row["z_mean"] == pytest.approx(snap["z"][snap["inside"]].mean(), rel=1e-12)
 
 
 def test_same_config_same_result(short_run):
