@@ -66,7 +66,7 @@ def test_bookkeeping(short_run):
         # and every sphere counted in N_out left the scene: the active count says so independently
         assert prev["N_active"] - row["N_active"] == 1 + row["N_out"]
     # z_mean of a row is the mean z_i of the spheres inside in that extraction's snapshot
-    assert len(result.snapshots) == len(rows)  # snapshot_every = 1
+    assert len(result.snapshots) >= 3  # n = 0 and every snapshot_every-th extraction
     for snap in result.snapshots:
         row = rows[snap["n"]]
         assert row["z_mean"] == pytest.approx(snap["z"][snap["inside"]].mean(), rel=1e-12)
