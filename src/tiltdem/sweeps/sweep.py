@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..errors import ConfigError
+from ..storage.output import deferred_interrupt
 from .catalog import Catalog
 from .keys import run_key
 from .runner import PARTIAL, execute_run
@@ -265,36 +266,38 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
                 catalog.mark_running(h)
                 running.add(h)
             for fut in done:
-                h = futures.pop(fut)
-                running.discard(h)
-                attempts[h] += 1
-                if fut.status == "finished":
-                    res = fut.result()
-                    catalog.mark_done(h, res["summary"], res["folder"], res.get("worker"), res.get("started"),
-                                      res.get("finished"), attempts=attempts[h])
-                    report.done += 1
-                    eta.finished(h, res["summary"].get("wall_time"))
-                    if bar:
-                        bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
-                        bar.update(1)
-                else:
-                    try:
-                        exc = fut.exception()
-                    except BaseException as lost:  # cancelled: the scheduler dropped it
-                        exc = lost
-                    final = attempts[h] >= max_attempts
-                    catalog.mark_failed(h, _error_text(exc), attempts[h], final)
-                    if final:
-                        report.failed += 1
-                        log(f"run {h} failed ({attempts[h]} attempts): {type(exc).__name__}: {exc}")
-                        eta.finished(h, None)
+                # one run is recorded whole (popped and marked done or failed): a Ctrl-C waits for it
+                with deferred_interrupt():
+                    h = futures.pop(fut)
+                    running.discard(h)
+                    attempts[h] += 1
+                    if fut.status == "finished":
+                        res = fut.result()
+                        catalog.mark_done(h, res["summary"], res["folder"], res.get("worker"), res.get("started"),
+                                          res.get("finished"), attempts=attempts[h])
+                        report.done += 1
+                        eta.finished(h, res["summary"].get("wall_time"))
                         if bar:
                             bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
                             bar.update(1)
                     else:
-                        report.retried += 1
-                        submit(h)
-                    fut.release()
+                        try:
+                            exc = fut.exception()
+                        except BaseException as lost:  # cancelled: the scheduler dropped it
+                            exc = lost
+                        final = attempts[h] >= max_attempts
+                        catalog.mark_failed(h, _error_text(exc), attempts[h], final)
+                        if final:
+                            report.failed += 1
+                            log(f"run {h} failed ({attempts[h]} attempts): {type(exc).__name__}: {exc}")
+                            eta.finished(h, None)
+                            if bar:
+                                bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
+                                bar.update(1)
+                        else:
+                            report.retried += 1
+                            submit(h)
+                        fut.release()
     except KeyboardInterrupt:
         report.interrupted = True
         client.cancel(list(futures))
