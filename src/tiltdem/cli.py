@@ -263,14 +263,8 @@ def _resume(args: argparse.Namespace, overrides: dict):
         raise ConfigError("resume", f"no folder {out}")
     if run_folder_state(out) != "run":
         raise ConfigError("resume", f"{out} is not a run folder (no summary.json, run.h5 or checkpoint.npz)")
-    summary = out / "summary.json"
-    if summary.exists():
-        try:
-            status = json.loads(summary.read_text()).get("status")
-        except json.JSONDecodeError:
-            status = None
-        if status == "completed":
-            raise ConfigError("resume", f"{out} is a completed run: nothing to resume")
+    if _run_status(out) == "completed":
+        raise ConfigError("resume", f"{out} is a completed run: nothing to resume")
     if not (out / "checkpoint.npz").exists():
         raise ConfigError("resume", f"{out} has no checkpoint: the run stopped before its first one (written after "
                                     f"the initial stage and every checkpoint_every extractions); start it again: "

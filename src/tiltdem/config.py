@@ -188,7 +188,7 @@ class RunConfig(BaseModel):
         name = f"s{self.scale}-theta{theta}-mu{mu}-{order}"
         if self.adaptive_interval:
             name += "-adaptive"
-        defaults = _defaults_json()
+        defaults = default_values()
         rest = {k: v for k, v in self.model_dump(mode="json").items()
                 if k not in self.NAME_FIELDS + self.SAME_RESULTS and v != defaults[k]}
         if float(theta) != self.theta or float(mu) != self.mu:  # the name rounds them
@@ -228,7 +228,8 @@ class RunConfig(BaseModel):
 
 
 @lru_cache(maxsize=1)
-def _defaults_json() -> dict[str, Any]:
+def default_values() -> dict[str, Any]:
+    """Every field's default, as JSON values (computed once)."""
     return RunConfig().model_dump(mode="json")
 
 
@@ -240,7 +241,7 @@ def run_table(data: dict[str, Any], source: str = "config") -> dict[str, Any]:
 
     A key given in both places, a table other than ``[run]`` (a sweep file's ``[sweep]``, ``[grid]``,
     ...) or a ``run`` that is not a table is refused with a ConfigError: no key is ever ignored."""
-    tables = [k for k, v in data.items() if isinstance(v, (dict, list)) and k != "run" and not _is_value_list(k, v)]
+    tables = [k for k, v in data.items() if isinstance(v, (dict, list)) and k != "run" and not _is_value_list(v)]
     if any(t in SWEEP_TABLES for t in tables):
         raise ConfigError("config", f"{source} is a sweep file ([{'], ['.join(t for t in tables if t in SWEEP_TABLES)}]): "
                                     f"run it with `tiltdem sweep {source}`")
@@ -259,7 +260,7 @@ def run_table(data: dict[str, Any], source: str = "config") -> dict[str, Any]:
     return {**top, **table}
 
 
-def _is_value_list(key: str, value: Any) -> bool:
+def _is_value_list(value: Any) -> bool:
     """A list that is a parameter's value (e.g. ``extraction_order``), not an array of tables."""
     return isinstance(value, list) and not any(isinstance(v, dict) for v in value)
 

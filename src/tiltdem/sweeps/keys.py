@@ -13,21 +13,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-from functools import lru_cache
 from typing import Any
 
 from pydantic import ValidationError
 
-from ..config import RunConfig
-
-
-@lru_cache(maxsize=1)
-def _defaults() -> dict[str, Any]:
-    return RunConfig().model_dump(mode="json")
+from ..config import RunConfig, default_values
 
 
 def run_key(cfg: RunConfig) -> str:
-    defaults = _defaults()
+    defaults = default_values()
     changed = {k: v for k, v in cfg.model_dump(mode="json").items() if v != defaults.get(k)}
     return hashlib.sha256(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:16]
 
