@@ -9,7 +9,7 @@ Three fingerprints, each a sha256 of raw float64/int bytes:
   contact law, dt = 4e-5 s) built as the protocol builds them, then 25 000 steps (1 s) with one
   thread; the hash covers positions, velocities, spins, every contact spring and the step count.
 * ``run_s1``: a whole default 90-sphere run (``tiltdem run`` on its defaults) written to a folder;
-  the hash covers every dataset of run.h5, extractions.csv, and summary.json less its timings and version.
+  the hash covers every dataset of run.h5, extractions.csv, and summary.json less its timings, version and config echo.
 
 ``--check`` exits 1 and names the fingerprint that differs. The fingerprints are per machine and
 Numba version (fused multiply-adds round as the CPU does, docs/performance.md).
@@ -27,7 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-VOLATILE = {"wall_time", "compile_time", "version", "checkpoint_time", "engine"}
+# summary fields that are not results: timings, versions, and the config's echo and identity (whose
+# layout a refactoring may change; the run files hold the results)
+VOLATILE = {"wall_time", "compile_time", "version", "checkpoint_time", "engine", "config", "config_hash"}
 
 
 def _digest(arrays) -> str:
