@@ -112,7 +112,7 @@ def test_instability_stops_with_a_diagnostic(tmp_path):
         RunConfig.build(kn=1e9, dt=4e-5)
     # a scene that does blow up (time step far beyond stability, bypassing the config check)
     exp = Experiment(RunConfig.build(scale=1, settle_time=0.5))
-    exp.scene.fparams[0] = 2e-3
+    exp.scene.dt = 2e-3
     with pytest.raises(NumericalInstability, match="sphere"):
         exp.run(tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -63,7 +63,7 @@ def test_drop_on_wall_and_rest_as_yade():
         sc.run(steps=1)
     # first bounce, in and out velocities at the contact's ends (YADE: 0.7863, quoted to 4 digits)
     assert sc.velocities[0, 2] / v_in == pytest.approx(0.7863, abs=2e-4)
-    sc.fparams[0] = 2e-5
+    sc.dt = 2e-5
     sc.run(time=2.0)
     assert RADIUS - sc.positions[0, 2] == pytest.approx(2.8714e-6, rel=1e-4)
 

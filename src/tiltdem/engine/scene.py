@@ -327,7 +327,21 @@ class Scene:
     # ------------------------------------------------------------------ running
     @property
     def dt(self) -> float:
+        """The time step [s]."""
         return float(self.fparams[L.F_DT])
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        """Change the time step [s] between runs (no stability check: the loop's vmax stops a blow-up)."""
+        value = float(value)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"dt must be a finite time step > 0 s, got {value!r}")
+        self.fparams[L.F_DT] = value
+
+    @property
+    def neighbour_rebuilds(self) -> int:
+        """How many times the neighbour lists were rebuilt so far."""
+        return int(self.counters[L.C_NREBUILDS])
 
     @property
     def step(self) -> int:
@@ -342,6 +356,14 @@ class Scene:
     def trace_rows(self) -> np.ndarray:
         """The trace rows recorded so far (``loop.TRACE_COLUMNS``), a copy."""
         return self.trace[:int(self.counters[L.C_TRACE_N])].copy()
+
+    def take_trace(self) -> np.ndarray:
+        """The trace rows recorded since the last call (a copy), and empty the buffer: (t, E_kinetic,
+        N_active), then the energy balance's terms when the scene keeps it (``loop.TRACE_COLUMNS``)."""
+        m = int(self.counters[L.C_TRACE_N])
+        rows = self.trace[:m, :(L.N_TRACE if self.tracks_energy else 3)].copy()
+        self.counters[L.C_TRACE_N] = 0
+        return rows
 
     def enable_trace(self, every: int, capacity: int) -> None:
         """Record (t, kinetic energy, active count, the energy balance's terms) every ``every``

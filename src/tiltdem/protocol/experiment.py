@@ -181,11 +181,9 @@ class Experiment:
     def _flush_trace(self) -> None:
         """Move the loop's trace buffer to the run file: (t, E_kinetic, N_active), and the energy
         balance's terms when the scene keeps it (``loop.TRACE_COLUMNS``)."""
-        sc = self.scene
-        m = int(sc.counters[L.C_TRACE_N])
-        if self.writer is not None and m:
-            self.writer.add_trace(sc.trace[:m, :(L.N_TRACE if sc.tracks_energy else 3)].copy())
-        sc.counters[L.C_TRACE_N] = 0
+        rows = self.scene.take_trace()
+        if self.writer is not None and len(rows):
+            self.writer.add_trace(rows)
 
     def _record_frame(self, n: int) -> None:
         """Keep a frame (``_state``) in memory for the interval after extraction n."""
@@ -554,7 +552,7 @@ class Experiment:
             "n_s": out.n_s if out else None, "z_settle": self.z_settle,
             "N_out0": rows[0]["N_out"] if rows else None,
             "status": status, "error": error, "config_hash": cfg.config_hash(),
-            "neighbour_rebuilds": int(self.scene.counters[L.C_NREBUILDS]),
+            "neighbour_rebuilds": self.scene.neighbour_rebuilds,
             "protocol": "adaptive" if cfg.adaptive_interval else "fixed", "resumes": self.resumes,
             "checkpoints": self.checkpoints, "checkpoint_time": self.checkpoint_time,
             "config": cfg.model_dump(mode="json"),
