@@ -1,6 +1,7 @@
 """Particle-steps per second on the settled 846-sphere monolayer: tiltdem against YADE, side by side.
 
     python benchmarks/bench_engine.py [--scale 3] [--steps 20000] [--repeat 5] [--no-yade] [--memory] [--scaling]
+    python benchmarks/bench_engine.py --against ../old/src   # this tree against another tiltdem, side by side
 
 Both codes settle the same lattice (scale s, theta = 20 deg, default contact parameters, dt = 4e-5 s)
 for 1 s, then time ``--steps`` steps with one thread. The measurements alternate (tiltdem, YADE,
@@ -8,7 +9,8 @@ tiltdem, ...) so that both see the same machine load; the ratio is reported per 
 tiltdem measurement over the YADE one that follows it), with its median, and best over best. YADE runs
 as ``yade -j1 -n -x benchmarks/yade_monolayer.py`` (Debian package ``yade``, 2023.02a).
 ``--memory`` also runs the 2370-sphere protocol for a short while in a fresh process and reports its
-peak resident memory.
+peak resident memory. ``--against SRC`` times another tiltdem source tree (e.g. a ``git worktree``
+of the previous commit) instead of YADE, each measurement in a fresh process, alternating.
 """
 
 from __future__ import annotations
@@ -46,6 +48,31 @@ def yade_rate(scale: int, settle_steps: int, steps: int, dt: float) -> float:
     return float(re.search(r"RESULT (\S+)", out).group(1))
 
 
+def tree_rate(src: str, scale: int, settle_steps: int, steps: int) -> float:
+    """tiltdem_rate of the tiltdem whose sources are in ``src``, in a fresh process."""
+    code = (f"import sys; sys.path.insert(0, {str(HERE)!r}); import bench_engine; "
+            f"print(bench_engine.tiltdem_rate({scale}, {settle_steps}, {steps}))")
+    env = dict(os.environ, PYTHONPATH=src, NUMBA_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+def against(src: str, a) -> None:
+    """This tree and ``src`` alternately, ``a.repeat`` rounds; ratios per round."""
+    here = str(HERE.parent / "src")
+    for tree in (here, src):  # compile (or load the caches) outside the timing
+        tree_rate(tree, 1, 10, 10)
+    ours, theirs = [], []
+    for _ in range(a.repeat):
+        ours.append(tree_rate(here, a.scale, a.settle_steps, a.steps))
+        theirs.append(tree_rate(src, a.scale, a.settle_steps, a.steps))
+        print(f"this tree: {ours[-1] / 1e6:.3f}   {src}: {theirs[-1] / 1e6:.3f} M particle-steps/s", flush=True)
+    ratios = [o / t for o, t in zip(ours, theirs)]
+    print(f"\n{a.repeat} rounds, settled scale-{a.scale} monolayer, one thread; this tree / {src}: per round "
+          f"{', '.join(f'{r:.3f}' for r in ratios)}; median {statistics.median(ratios):.3f}, "
+          f"best/best {max(ours) / max(theirs):.3f}")
+
+
 def peak_memory_mb(scale: int) -> float:
     code = ("import resource; from tiltdem.config import RunConfig; from tiltdem.protocol.experiment import "
             "run_experiment; import tempfile;\n"
@@ -66,7 +93,11 @@ def main() -> None:
     p.add_argument("--no-yade", action="store_true")
     p.add_argument("--memory", action="store_true")
     p.add_argument("--scaling", action="store_true", help="tiltdem alone at scales 1..5 (linear in N?)")
+    p.add_argument("--against", metavar="SRC", help="another tiltdem's src folder to time side by side (no YADE)")
     a = p.parse_args()
+    if a.against:
+        against(a.against, a)
+        return
     dt = 4e-5
     have_yade = not a.no_yade and shutil.which("yade") is not None
     tiltdem_rate(1, 10, 10)  # compile (or load the cache) outside the timing

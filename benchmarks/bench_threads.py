@@ -18,7 +18,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from tiltdem.config import RunConfig  # noqa: E402
-from tiltdem.engine import loop as L  # noqa: E402
 from tiltdem.protocol.experiment import build_scene  # noqa: E402
 
 VARIANTS = (("serial", 1, 0), ("threaded x1", 1, 1), ("threaded x2", 2, 1))
@@ -31,8 +30,7 @@ def settled(scale: int):
 
 
 def rate(scene, threads: int, split: int, steps: int) -> float:
-    scene.threads = threads
-    scene.counters[L.C_SPLIT] = split
+    scene.set_threads(threads, threaded_passes=bool(split))
     scene.run(steps=50)  # warm-up (thread pool, adjacency)
     t0 = time.perf_counter()
     scene.run(steps=steps)

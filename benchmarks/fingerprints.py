@@ -7,7 +7,9 @@ Three fingerprints, each a sha256 of raw float64/int bytes:
 
 * ``trajectory_s2``, ``trajectory_s3``: the 372- and 846-sphere lattices (theta = 20 deg, default
   contact law, dt = 4e-5 s) built as the protocol builds them, then 25 000 steps (1 s) with one
-  thread; the hash covers positions, velocities, spins, every contact spring and the step count.
+  thread; the hash covers positions, velocities, spins, forces, torques, every contact (ids,
+  overlap, normal, normal and tangential force, sliding) and the step count: public arrays only, so
+  that a new layout of the engine's state does not change it.
 * ``run_s1``: a whole default 90-sphere run (``tiltdem run`` on its defaults) written to a folder;
   the hash covers every dataset of run.h5, extractions.csv, and summary.json less its timings, version and config echo.
 
@@ -47,8 +49,9 @@ def trajectory(scale: int, steps: int = 25_000) -> str:
 
     scene, _ = build_scene(RunConfig.build(scale=scale))
     scene.run(steps=steps)
-    state = scene.state()
-    return _digest([state[k] for k in sorted(state) if not k.startswith("tmp_")])
+    c = scene.contacts()  # every contact: ids, overlap, normal, forces (springs included in ft)
+    return _digest([scene.pos, scene.vel, scene.omega, scene.force, scene.torque, np.array([scene.step]),
+                    c.kind, c.id1, c.id2, c.overlap, c.normal, c.fn, c.ft, c.sliding])
 
 
 def whole_run() -> str:

@@ -130,14 +130,11 @@ def test_serial_and_threaded_give_the_same_energies_and_trajectory():
     """The energy terms are per-pair and per-sphere rows summed serially in a fixed order: the
     serial step and the threaded one on 1 and 2 threads give the same bits, through rebuilds, a
     removal and the sliding after it; and tracking energy leaves the trajectory as it is."""
-    cfg = RunConfig.build(scale=1, theta=30.0)
     runs = {}
     for name, threads, split, track in (("off", 1, False, False), ("serial", 1, False, True),
                                         ("split1", 1, True, True), ("split2", 2, True, True)):
-        scene, _ = build_scene(cfg)
-        scene.threads = threads
-        scene.counters[L.C_SPLIT] = int(split)
-        scene.counters[L.C_ENERGY] = int(track)
+        scene, _ = build_scene(RunConfig.build(scale=1, theta=30.0, energy_balance=track))
+        scene.set_threads(threads, threaded_passes=split)
         scene.enable_trace(50, 100)
         scene.set_container_motion((0.1, 0, 0), period=0.05, start=0.0, end=0.02)
         scene.run(steps=1000)
@@ -147,12 +144,14 @@ def test_serial_and_threaded_give_the_same_energies_and_trajectory():
     ref = runs["serial"]
     assert ref.kinetic_energy() > 1e-6 and ref.energy[EN.E_REMOVED] != 0.0
     for other in ("off", "split1", "split2"):
-        for key in ("pos", "vel", "omega", "pair_shear", "floor_shear", "plate_shear"):
-            np.testing.assert_array_equal(getattr(ref, key), getattr(runs[other], key))
+        for bundle in ("spheres", "pairs", "walls"):
+            for a, b in zip(getattr(ref, bundle), getattr(runs[other], bundle)):
+                np.testing.assert_array_equal(a, b)
     for other in ("split1", "split2"):
         np.testing.assert_array_equal(ref.energy, runs[other].energy)
-        np.testing.assert_array_equal(ref.trace, runs[other].trace)
-    assert np.isnan(runs["off"].trace[:, 3:]).all() and math.isnan(runs["off"].energy_terms()["E_residual"])
+        np.testing.assert_array_equal(ref.trace_rows(), runs[other].trace_rows())
+    assert len(runs["off"].trace_rows()) == 30
+    assert np.isnan(runs["off"].trace_rows()[:, 3:]).all() and math.isnan(runs["off"].energy_terms()["E_residual"])
     assert relative_residual(ref.energy_terms()) < RESIDUAL_TOL
 
 

@@ -68,12 +68,12 @@ def test_tangential_history_survives_rebuild(law):
     b.run(steps=200)
     before = a.contacts().ft.copy()
     assert np.linalg.norm(before) > 0
-    n0 = int(a.counters[L.C_NREBUILDS])
+    n0 = a.neighbour_rebuilds
     a.rebuild_neighbours()
     a.run(steps=100)
     b.run(steps=100)
-    assert int(a.counters[L.C_NREBUILDS]) == n0 + 1
-    np.testing.assert_array_equal(a.pair_shear[:1], b.pair_shear[:1])  # bit for bit
+    assert a.neighbour_rebuilds == n0 + 1
+    np.testing.assert_array_equal(a.pairs.shear[:1], b.pairs.shear[:1])  # bit for bit
     np.testing.assert_array_equal(a.contacts().ft, b.contacts().ft)
 
 
@@ -88,7 +88,7 @@ def test_trajectory_independent_of_rebuild_schedule():
         sc.run(time=0.3)
         runs.append(sc)
     small, large = runs
-    assert small.counters[L.C_NREBUILDS] > 5 * large.counters[L.C_NREBUILDS]
+    assert small.neighbour_rebuilds > 5 * large.neighbour_rebuilds
     np.testing.assert_array_equal(small.pos, large.pos)
     np.testing.assert_array_equal(small.omega, large.omega)
 
@@ -100,7 +100,7 @@ def test_pair_list_grows_when_full(law):
     sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law, skin=2 * D)
     sc.add_spheres(pos, radius=RADIUS, mass=MASS)
     sc.run(steps=1)
-    n_pairs = int(sc.counters[L.C_NPAIRS])
+    n_pairs = sc.n_pairs
     expected = sum(1 for i in range(60) for j in range(i + 1, 60)
                    if np.linalg.norm(pos[i] - pos[j]) < D + 2 * D)
     assert n_pairs == expected
@@ -139,14 +139,13 @@ def test_threaded_step_gives_the_same_bits_as_the_serial_one():
     runs = {}
     for name, threads, split in (("serial", 1, False), ("split1", 1, True), ("split2", 2, True)):
         scene, _ = build_scene(cfg)
-        scene.threads = threads
-        scene.counters[L.C_SPLIT] = int(split)
+        scene.set_threads(threads, threaded_passes=split)
         scene.run(steps=1000)
         scene.remove([5])
         scene.run(steps=500)
         runs[name] = (scene.pos.copy(), scene.vel.copy(), scene.omega.copy(), scene.force.copy(),
-                      scene.pair_shear[: scene.counters[L.C_NPAIRS]].copy(), scene.floor_shear.copy(),
-                      scene.plate_shear.copy())
+                      scene.pairs.shear[: scene.n_pairs].copy(), scene.walls.floor_shear.copy(),
+                      scene.walls.plate_shear.copy())
         assert scene.kinetic_energy() > 1e-6  # still moving: a real test of the dynamics
     for other in ("split1", "split2"):
         for a, b in zip(runs["serial"], runs[other]):
@@ -160,8 +159,7 @@ def test_threaded_step_names_the_same_unstable_sphere():
 
     for threads, split in ((1, False), (2, True)):
         scene, _ = build_scene(RunConfig.build(scale=1))
-        scene.threads = threads
-        scene.counters[L.C_SPLIT] = int(split)
+        scene.set_threads(threads, threaded_passes=split)
         scene.vel[40:80, 0] = 60.0  # above vmax = 50 m/s
         with pytest.raises(NumericalInstability) as err:
             scene.run(steps=5)
@@ -170,7 +168,10 @@ def test_threaded_step_names_the_same_unstable_sphere():
 
 def test_state_leaves_out_the_scratch_and_resizes_it_on_load():
     """Checkpoints hold the scene, not the passes' scratch (rebuilt by the loop); a loaded state with
-    a larger pair capacity gets scratch of that capacity and continues bit for bit, threaded too."""
+    a larger pair capacity gets scratch of that capacity and continues bit for bit, threaded too (a
+    state saved serially, loaded on two threads). A state with an unknown or a missing array, or an
+    array of the wrong shape, is refused with its name."""
+    from tiltdem.engine import state as S
     from tiltdem.protocol.experiment import build_scene
 
     cfg = RunConfig.build(scale=1)
@@ -178,17 +179,24 @@ def test_state_leaves_out_the_scratch_and_resizes_it_on_load():
     a.run(steps=200)
     a._grow_pairs(5000)
     state = a.state()
-    assert not set(Scene.SCRATCH) & set(state)
+    assert set(state) == {f"{b}.{f}" for b, fields in S.SAVED.items() for f in fields} | {"skin_default"}
+    assert not any(k.startswith("scratch.") or k == "params.threaded" for k in state)
     b, _ = build_scene(cfg)
-    b.load_state({**state, "pf": np.zeros(3)})  # an unknown array (an older build's scratch) is ignored
-    assert b.slot.shape[0] == b.pair_i.shape[0] == a.pair_i.shape[0] and b.contrib.shape[0] == 2 * b.slot.shape[0]
+    with pytest.raises(ValueError, match="pf"):
+        b.load_state({**state, "pf": np.zeros(3)})
+    with pytest.raises(ValueError, match="spheres.vel"):
+        b.load_state({k: v for k, v in state.items() if k != "spheres.vel"})
+    with pytest.raises(ValueError, match="spheres.pos"):
+        b.load_state({**state, "spheres.pos": state["spheres.pos"][:-1]})
+    b.load_state(state)
+    assert b.scratch.slot.shape[0] == b.pairs.i.shape[0] == a.pairs.i.shape[0]
+    assert b.scratch.contrib.shape[0] == 2 * b.scratch.slot.shape[0] and b.book.e_pair.shape[0] == b.pairs.i.shape[0]
     for scene in (a, b):
-        scene.threads = 2
-        scene.counters[L.C_SPLIT] = 1
+        scene.set_threads(2)
         scene.remove([3])
         scene.run(steps=300)
     np.testing.assert_array_equal(a.pos, b.pos)
-    np.testing.assert_array_equal(a.pair_shear, b.pair_shear)
+    np.testing.assert_array_equal(a.pairs.shear, b.pairs.shear)
 
 
 def test_contacts_after_a_removal_keep_the_last_steps_forces(law):
@@ -220,10 +228,13 @@ def test_a_pair_list_overflow_keeps_the_callbacks_on_their_grid(law):
     centre = grid.mean(axis=0)
     sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law)
     sc.add_spheres(grid, radius=d / 2, mass=2.93e-3, velocities=-(grid - centre) * 10.0)  # 0.85 m/s at the corners
-    sc._alloc_pairs(16)
+    from tiltdem.engine import state as S
+
+    sc.pairs = S.new_pairs(16)  # shrink the list (engine internals, for this test only): 16 rows
+    sc._new_scratch()
     seen = []
     sc.run(steps=6000, chunk=100, callback=lambda s: seen.append(s.step) and False)
-    assert sc.pair_i.shape[0] > 16, "the list never overflowed: no test"
+    assert sc.pairs.i.shape[0] > 16, "the list never overflowed: no test"
     assert seen == list(range(100, 6001, 100))
 
 
@@ -240,3 +251,18 @@ def test_scene_trace_every_records_without_enable_trace(law):
     np.testing.assert_allclose(rows[:, 0], np.arange(1, 11) * 10 * 1e-5, rtol=1e-12)
     np.testing.assert_allclose(rows[:, 1], 0.5 * 2.93e-3 * 1.0, rtol=1e-12)
     assert (rows[:, 2] == 2).all()
+
+
+@pytest.mark.parametrize("bad, name", [(dict(dt=-1.0), "dt"), (dict(dt=float("nan")), "dt"), (dict(cundall=1.0), "cundall"),
+                                       (dict(gravity=(0.0, 9.8)), "gravity"), (dict(vmax=0.0), "vmax"),
+                                       (dict(threads=0), "threads"), (dict(skin=-0.1), "skin")])
+def test_scene_refuses_bad_arguments_by_name(law, bad, name):
+    """Scene is the checked public wrapper of the kernels: a bad argument is refused with its name
+    (Scene(dt=-1) ran before, and blew up or stood still)."""
+    args = dict(dt=1e-5, gravity=(0.0, 0.0, -9.8), contact=law) | bad
+    with pytest.raises(ValueError, match=f"^{name} = "):
+        Scene(**args)
+    sc = Scene(dt=1e-5, gravity=(0.0, 0.0, -9.8), contact=law)
+    with pytest.raises(ValueError, match="^dt = "):
+        sc.dt = 0.0
+    assert sc.dt == 1e-5

@@ -14,7 +14,9 @@ import reference
 from conftest import RADIUS
 
 from tiltdem.engine import passes
+from tiltdem.engine import state as S
 from tiltdem.engine.forces import pair_forces
+from tiltdem.engine.state import Params
 
 
 def random_config(rng, n=7):
@@ -39,31 +41,29 @@ def step_forces(kernel, pos, vel, omega, radius, pi, pj, shear, normal, floor_ve
     """The contact forces and torques [N, N m] of one step, through the engine's passes as the loop
     calls them (``kernel``: "serial" or "threaded"); the springs are updated in place."""
     n, n_pairs, n_boxes = pos.shape[0], pi.shape[0], len(boxes)
-    force, torque = np.zeros((n, 3)), np.zeros((n, 3))
-    pair_fn, pair_ft = np.zeros(n_pairs), np.zeros((n_pairs, 3))
-    adj_start = np.zeros(n + 1, dtype=np.int64)
-    slot = np.zeros((n_pairs, 2), dtype=np.int64)
-    contrib = np.zeros((2 * n_pairs, passes.SLOT_SIZE))
     box_lo, box_hi, box_vel = (np.array([b[q] for b in boxes]) for q in range(3))
-    cand_s = np.repeat(np.arange(n), n_boxes)  # every (sphere, plate), sphere-major
-    cand_p = np.tile(np.arange(n_boxes), n)
-    cand_start = np.zeros(n + 1, dtype=np.int64)
-    passes.build_candidate_start(n, cand_s, n * n_boxes, cand_start)
+    spheres = S.new_spheres(n)._replace(pos=pos, vel=vel, omega=omega, radius=radius, mass=np.ones(n),
+                                        inertia=np.ones(n), active=np.ones(n, dtype=np.int8))
+    pairs = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear, normal=normal)
+    walls = S.new_walls(n, box_lo, box_hi, np.zeros(n_boxes, dtype=np.int8), 0.0)._replace(
+        floor_shear=floor_shear, plate_shear=plate_shear, plate_normal=plate_normal,
+        cand_s=np.repeat(np.arange(n), n_boxes), cand_p=np.tile(np.arange(n_boxes), n))  # every (sphere, plate)
+    params = Params(dt=dt, skin=0.0, cundall=0.0, vmax=1e9, gravity=np.zeros(3), coef=coef, has_floor=True,
+                    floor_moves=True, shake_amplitude=np.zeros(3), shake_period=0.0, shake_start=0.0, shake_end=0.0,
+                    kill_box=np.zeros(4), kill_box_on=False, threaded=kernel != "serial", track_energy=False,
+                    trace_every=0)
+    scratch = S.new_scratch(n, n_pairs)
+    passes.build_candidate_start(n, walls.cand_s, n * n_boxes, scratch.cand_start)
     if kernel == "serial":
-        pair_forces(pos, vel, omega, radius, force, torque, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft, coef, dt)
+        pair_forces(spheres, pairs, n_pairs, coef, dt)
         sphere_pass = passes.sphere_pass_serial
     else:
-        passes.build_adjacency(n, pi, pj, n_pairs, adj_start, slot)
-        passes.pair_forces_split(pos, vel, omega, radius, pi, pj, n_pairs, shear, normal, pair_fn, pair_ft, coef, dt,
-                                 slot, contrib)
+        passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot)
+        passes.pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch)
         sphere_pass = passes.sphere_pass_threaded
-    ones = np.ones(n)
-    sphere_pass(n, kernel != "serial", adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
-                plate_shear, plate_normal, np.zeros((n, n_boxes)), np.zeros((n, n_boxes, 3)), True, 0.0, floor_vel,
-                floor_shear, np.zeros(n), np.zeros((n, 3)), pos.copy(), vel.copy(), omega.copy(), radius, ones, ones,
-                np.ones(n, dtype=np.int8), np.zeros(n, dtype=np.int8), force, torque, np.zeros(3), coef, dt, 0.0, 1e9,
-                pos.copy(), np.full(n, np.inf), np.zeros(5), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int8), 1)
-    return force, torque
+    moved = spheres._replace(pos=pos.copy(), vel=vel.copy(), omega=omega.copy(), pos_at_build=pos.copy())
+    sphere_pass(n, kernel != "serial", moved, walls, params, scratch, box_vel, floor_vel, 1)
+    return spheres.force, spheres.torque
 
 
 @pytest.mark.parametrize("kernel", ["serial", "threaded"])
@@ -72,7 +72,7 @@ def test_forces_match_reference(law, seed, kernel):
     rng = np.random.default_rng(seed)
     pos, vel, omega, radius = random_config(rng)
     n = pos.shape[0]
-    coef = np.array([[c.kn, c.kt, c.cn, c.ct, c.mu] for c in (law.sphere, law.wall)])
+    coef = law.coefficient_table()
     dt = 4e-5
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     pair_state = {}

@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+
 NormalDamping = Literal["clamped_exact", "classic"]
 WallMass = Literal["rigid", "yade"]
 TangentialDamping = Literal["restitution", "none"]
@@ -103,6 +105,11 @@ def ct_from_restitution(e_t: float, kt: float, m_eff: float) -> float:
     return 2.0 * damping_ratio(e_t) * math.sqrt(kt * (2.0 / 7.0) * m_eff)
 
 
+# the columns of ``ContactLaw.coefficient_table()`` (the kernels' ``coef``), in this order
+COEF_COLUMNS = ("kn", "kt", "cn", "ct", "mu")
+KN, KT, CN, CT, MU = range(len(COEF_COLUMNS))
+
+
 @dataclass(frozen=True)
 class ContactCoefficients:
     """Per-contact coefficients of one contact family (all SI)."""
@@ -121,6 +128,12 @@ class ContactLaw:
 
     sphere: ContactCoefficients
     wall: ContactCoefficients
+
+    def coefficient_table(self) -> np.ndarray:
+        """The coefficients as the kernels read them: (2, 5) float64, row 0 sphere-sphere, row 1
+        sphere-wall; columns ``COEF_COLUMNS`` (kn [N/m], kt [N/m], cn [N s/m], ct [N s/m], mu [-])."""
+        return np.array([[getattr(c, name) for name in COEF_COLUMNS] for c in (self.sphere, self.wall)],
+                        dtype=np.float64)
 
     @classmethod
     def from_restitution(

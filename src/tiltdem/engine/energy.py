@@ -2,7 +2,7 @@
 
 Everything is in J. The accumulators live in ``Scene.energy`` (float64, the ``E_*`` indices below),
 are saved with the scene's state (checkpoints) and are filled by the loop when the scene tracks
-energy (``counters[C_ENERGY]``; ``RunConfig.energy_balance``). The discrete forms (docs/physics.md,
+energy (``Params.track_energy``; ``RunConfig.energy_balance``). The discrete forms (docs/physics.md,
 "Energy balance"):
 
 * Kinetic energy (state): sum of (1/2) m v^2 and (1/2) I w^2 with the leapfrog's half-step
@@ -59,6 +59,7 @@ from .columns import ENERGY_COLUMNS
 from .forces import EP_DELTA, EP_SLIP, KN, KT, plate_geometry, spring_energy
 from .integrate import damped
 from .passes import ES_D_CUNDALL, ES_D_N, ES_D_SLIDE, ES_D_T, ES_FLOOR_DELTA, ES_SEEN, ES_W_EL_N, ES_W_EL_T, ES_W_EXTR, ES_W_SHAKE
+from .state import EP_SIZE  # noqa: F401 (re-exported)
 
 # accumulators (Scene.energy) [J]; E_INITIAL is NaN until the scene's first tracked step
 (E_INITIAL, E_INITIAL_KE_EL, E_INITIAL_EL, W_SHAKE, W_EXTRACTION, W_EL_NORMAL, W_EL_TANGENTIAL, D_NORMAL,
@@ -67,7 +68,6 @@ N_ENERGY = 13
 
 # e_pair columns after the pair pass's EP_DELTA, EP_SLIP: the pair's step terms
 EP_W_EL_N, EP_D_N, EP_W_EL_T, EP_D_T = 2, 3, 4, 5
-EP_SIZE = 6
 
 # the reported terms (table columns, trace columns after t, E_kinetic, N_active), in this order
 COLUMNS = ENERGY_COLUMNS
@@ -97,13 +97,18 @@ def wall_contact_power(nx, ny, nz, arm, fe, fn, fsx, fsy, fsz, ftx, fty, ftz, wn
             (ftx - fsx) * ux + (fty - fsy) * uy + (ftz - fsz) * uz, shake)
 
 
-def _sphere_energy(n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia, imposed, force, torque, gravity,
-                   coef, dt, cundall, wall_v, floor_fn, floor_shear, floor_ft, plate_normal, plate_fn, plate_shear,
-                   plate_ft):
+def _sphere_energy(n, book, spheres, walls, params, wall_v):
     """After the sphere pass: every sphere it advanced gets its step terms (``ES_*`` columns of
     ``e_sphere``) from what the pass stored (wall overlaps, v(n-1/2) in ``vbar``), the contact arrays
     and the walls' velocities ``wall_v`` (``loop.wall_velocities``); ``vbar`` becomes the mid-step
-    velocity and spin vb, wb for the pairs' pass."""
+    velocity and spin vb, wb for the pairs' pass (``engine.state`` bundles; ``book`` the EnergyBook)."""
+    e_sphere, e_wall, vbar = book.e_sphere, book.e_wall, book.vbar
+    vel, omega, radius, mass, inertia, imposed = (spheres.vel, spheres.omega, spheres.radius, spheres.mass,
+                                                  spheres.inertia, spheres.imposed)
+    force, torque = spheres.force, spheres.torque
+    floor_fn, floor_shear, floor_ft = walls.floor_fn, walls.floor_shear, walls.floor_ft
+    plate_normal, plate_fn, plate_shear, plate_ft = walls.plate_normal, walls.plate_fn, walls.plate_shear, walls.plate_ft
+    coef, gravity, dt, cundall = params.coef, params.gravity, params.dt, params.cundall
     kn = coef[1, KN]
     for s in prange(n):
         if e_sphere[s, ES_SEEN] == 0.0:
@@ -165,9 +170,11 @@ def _sphere_energy(n, e_sphere, e_wall, vbar, vel, omega, radius, mass, inertia,
 sphere_energy_serial, sphere_energy_threaded = serial_and_threaded(_sphere_energy)
 
 
-def _pair_energy(n_pairs, pair_i, pair_j, pair_normal, pair_fn, pair_shear, pair_ft, radius, vbar, kn, dt, e_pair):
-    """Every pair's step terms into ``e_pair[k, EP_W_EL_N:]`` from the forces of the step and the
-    mid-step velocities ``vbar`` (v (3), w (3) per sphere); zeros for a pair not in contact."""
+def _pair_energy(n_pairs, pairs, radius, book, kn, dt):
+    """Every pair's step terms into ``book.e_pair[k, EP_W_EL_N:]`` from the forces of the step and
+    the mid-step velocities ``book.vbar`` (v (3), w (3) per sphere); zeros for a pair not in contact."""
+    pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft = pairs
+    vbar, e_pair = book.vbar, book.e_pair
     for k in prange(n_pairs):
         delta = e_pair[k, EP_DELTA]
         if delta < 0.0:
@@ -198,9 +205,10 @@ pair_energy_serial, pair_energy_threaded = serial_and_threaded(_pair_energy)
 
 
 @njit(**KERNEL)
-def add_step_energy(energy, e_pair, n_pairs, e_sphere, n):
-    """Add one step's terms to the accumulators: per term, the pairs in list order, then the spheres
-    in id order (a fixed order, whatever the threads)."""
+def add_step_energy(book, n_pairs, n):
+    """Add one step's terms to the accumulators ``book.acc``: per term, the pairs in list order,
+    then the spheres in id order (a fixed order, whatever the threads)."""
+    energy, e_pair, e_sphere = book.acc, book.e_pair, book.e_sphere
     w_el_n = d_n = w_el_t = d_t = slide = 0.0
     for k in range(n_pairs):
         w_el_n += e_pair[k, EP_W_EL_N]
@@ -273,10 +281,15 @@ def wall_state(s, pos, radius, has_floor, floor_z, floor_shear, box_lo, box_hi, 
 
 
 @njit(**KERNEL)
-def state_energy(pos, vel, omega, radius, mass, inertia, active, gravity, dt, coef, pair_i, pair_j, n_pairs,
-                 pair_shear, has_floor, floor_z, floor_shear, box_lo, box_hi, plate_shear):
+def state_energy(spheres, pairs, n_pairs, walls, params):
     """The state functions now: (E_kin_trans, E_kin_rot, E_el_normal, E_el_tangential, E_grav) [J]
-    of the spheres in the scene and their contacts (the pairs of the Verlet list)."""
+    of the spheres in the scene and their contacts (the first ``n_pairs`` pairs of the Verlet list)."""
+    pos, vel, omega, radius, mass, inertia, active = (spheres.pos, spheres.vel, spheres.omega, spheres.radius,
+                                                      spheres.mass, spheres.inertia, spheres.active)
+    pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
+    has_floor, floor_z, floor_shear = params.has_floor, walls.floor_z[0], walls.floor_shear
+    box_lo, box_hi, plate_shear = walls.box_lo, walls.box_hi, walls.plate_shear
+    gravity, dt, coef = params.gravity, params.dt, params.coef
     k_t = k_r = e_n = e_t = e_g = 0.0
     for s in range(pos.shape[0]):
         if active[s]:
@@ -297,10 +310,17 @@ def state_energy(pos, vel, omega, radius, mass, inertia, active, gravity, dt, co
 
 
 @njit(**KERNEL)
-def removal_energy(energy, step1, pos, vel, omega, radius, mass, inertia, active, removed_step, gravity, dt, coef,
-                   pair_i, pair_j, n_pairs, pair_shear, has_floor, floor_z, floor_shear, box_lo, box_hi, plate_shear):
+def removal_energy(energy, step1, spheres, pairs, n_pairs, walls, params):
     """Book the energy of the spheres removed at step ``step1`` (their kinetic, potential and
-    contacts' elastic energy, as ``state_energy`` counted it) to E_REMOVED, E_REMOVED_EL."""
+    contacts' elastic energy, as ``state_energy`` counted it) to E_REMOVED, E_REMOVED_EL of the
+    accumulators ``energy``."""
+    pos, vel, omega, radius, mass, inertia, active = (spheres.pos, spheres.vel, spheres.omega, spheres.radius,
+                                                      spheres.mass, spheres.inertia, spheres.active)
+    removed_step = spheres.removed_step
+    pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
+    has_floor, floor_z, floor_shear = params.has_floor, walls.floor_z[0], walls.floor_shear
+    box_lo, box_hi, plate_shear = walls.box_lo, walls.box_hi, walls.plate_shear
+    gravity, dt, coef = params.gravity, params.dt, params.coef
     total = 0.0
     elastic = 0.0
     for s in range(pos.shape[0]):

@@ -14,7 +14,8 @@ body 2. Walls (floor, plates) are always body 1, the sphere body 2.
 A contact exists while delta >= 0; the first step with delta < 0 erases its spring (YADE resets the
 interaction), so a new contact starts with zero shear.
 
-Coefficient rows: ``coef[0]`` sphere-sphere, ``coef[1]`` sphere-wall; columns KN, KT, CN, CT, MU.
+Coefficient rows: ``coef[0]`` sphere-sphere, ``coef[1]`` sphere-wall; columns KN, KT, CN, CT, MU
+(``contact.parameters.ContactLaw.coefficient_table``, where the layout is defined).
 
 Here: the laws as scalar functions (``sphere_pair_law``, ``wall_law``, ``plate_geometry``) and the
 serial pair loop (``pair_forces``). The floor and plate contacts are applied sphere by sphere in the
@@ -28,9 +29,9 @@ import math
 from numba import njit
 
 from ..contact.law import rotate_shear, viscoelastic_force_slip
+from ..contact.parameters import CN, CT, KN, KT, MU  # noqa: F401 (re-exported)
 from ..numerics import KERNEL
 
-KN, KT, CN, CT, MU = 0, 1, 2, 3, 4
 # per-pair energy scratch (engine.energy): written by the pair pass
 EP_DELTA, EP_SLIP = 0, 1
 
@@ -73,15 +74,18 @@ def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, w
 
 
 @njit(**KERNEL)
-def pair_forces(pos, vel, omega, radius, force, torque,
-                pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft, coef, dt, e_pair=None):
-    """Add the sphere-sphere contact forces and torques of the pair list to force, torque.
+def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None):
+    """Add the sphere-sphere contact forces and torques of the first ``n_pairs`` pairs of ``pairs``
+    to ``spheres.force``, ``spheres.torque`` (``engine.state`` bundles; ``coef`` its Params.coef).
 
     The list holds active spheres only (every removal triggers a rebuild). A fresh contact has a
     zero spring and a zero previous normal, which the rotation leaves zero. With ``e_pair`` (the
     energy balance, ``engine.energy``) every pair also writes its overlap (-1 without contact) and
     the energy its spring lost (Coulomb cap, or erased) to ``e_pair[k, EP_DELTA]``, ``[k, EP_SLIP]``.
     """
+    pos, vel, omega, radius, force, torque = (spheres.pos, spheres.vel, spheres.omega, spheres.radius, spheres.force,
+                                              spheres.torque)
+    pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft = pairs
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]

@@ -139,25 +139,32 @@ def build_pair_list(pos, radius, active, skin, out_i, out_j):
 
 
 @njit(**KERNEL)
-def carry_history(old_i, old_j, old_shear, old_normal, n_old, new_i, new_j, new_shear, new_normal, n_new):
-    """Copy each pair's spring and previous normal from the old sorted list to the new one.
+def carry_history(pairs, n_old, scratch, n_new):
+    """Copy each pair's spring, previous normal and last forces from the old sorted list
+    (``pairs``, ``n_old`` rows) to the new one (``scratch.tmp_*``, ``n_new`` rows).
 
-    Pairs absent from the old list start fresh (zero spring, zero normal = "no previous normal").
+    Pairs absent from the old list start fresh (zero spring, zero normal = "no previous normal",
+    zero forces). The forces are outputs of the last step (the next step overwrites them), carried
+    so that a measurement right after a rebuild still sees them.
     """
     a = 0
     for b in range(n_new):
-        bi = new_i[b]
-        bj = new_j[b]
-        while a < n_old and (old_i[a] < bi or (old_i[a] == bi and old_j[a] < bj)):
+        bi = scratch.tmp_i[b]
+        bj = scratch.tmp_j[b]
+        while a < n_old and (pairs.i[a] < bi or (pairs.i[a] == bi and pairs.j[a] < bj)):
             a += 1
-        if a < n_old and old_i[a] == bi and old_j[a] == bj:
+        if a < n_old and pairs.i[a] == bi and pairs.j[a] == bj:
             for k in range(3):
-                new_shear[b, k] = old_shear[a, k]
-                new_normal[b, k] = old_normal[a, k]
+                scratch.tmp_shear[b, k] = pairs.shear[a, k]
+                scratch.tmp_normal[b, k] = pairs.normal[a, k]
+                scratch.tmp_ft[b, k] = pairs.ft[a, k]
+            scratch.tmp_fn[b] = pairs.fn[a]
         else:
             for k in range(3):
-                new_shear[b, k] = 0.0
-                new_normal[b, k] = 0.0
+                scratch.tmp_shear[b, k] = 0.0
+                scratch.tmp_normal[b, k] = 0.0
+                scratch.tmp_ft[b, k] = 0.0
+            scratch.tmp_fn[b] = 0.0
 
 
 @njit(**KERNEL)

@@ -33,18 +33,17 @@ from ..numerics import KERNEL, serial_and_threaded
 from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, plate_geometry, sphere_pair_law, spring_energy, wall_law
 from .integrate import leapfrog_sphere
 from .removal import KEPT, removal_reason
+from .state import ES_SIZE, SLOT_SIZE
 
 PARALLEL = dict(KERNEL, parallel=True)
 
 # slot layout: force on the sphere (3), lever arm a, n x F (3); torque = a (n x F)
-S_F, S_A, S_C = 0, 3, 4
-SLOT_SIZE = 7
+S_F, S_A, S_C = 0, 3, 4  # state.SLOT_SIZE = 7 numbers per slot
 # per-sphere energy slots of a step (engine.energy), J: the sphere's wall contacts' elastic works,
 # dashpots and slip, the shake's work on them, the constraint's work (imposed), Cundall's loss
 # (engine.energy's sphere pass fills them); this pass writes ES_D_SLIDE, the floor's overlap
 # ES_FLOOR_DELTA (-1: no contact) and ES_SEEN = 1 for a sphere it advanced
 ES_W_EL_N, ES_D_N, ES_W_EL_T, ES_D_T, ES_D_SLIDE, ES_W_SHAKE, ES_W_EXTR, ES_D_CUNDALL, ES_FLOOR_DELTA, ES_SEEN = range(10)
-ES_SIZE = 10
 
 
 @njit(**KERNEL)
@@ -80,10 +79,13 @@ def build_candidate_start(n, cand_s, n_cand, cand_start):
 
 
 @njit(**PARALLEL)
-def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_shear, pair_normal, pair_fn, pair_ft,
-                      coef, dt, slot, contrib, e_pair=None):
+def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None):
     """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
-    into a slot of each of its spheres. ``e_pair``: as in ``forces.pair_forces``."""
+    into a slot of each of its spheres (``scratch.slot``, ``scratch.contrib``). ``e_pair``: as in
+    ``forces.pair_forces``."""
+    pos, vel, omega, radius = spheres.pos, spheres.vel, spheres.omega, spheres.radius
+    pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft = pairs
+    slot, contrib = scratch.slot, scratch.contrib
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]
@@ -151,11 +153,8 @@ def pair_forces_split(pos, vel, omega, radius, pair_i, pair_j, n_pairs, pair_she
         contrib[si, S_C + 2] = contrib[sj, S_C + 2] = cz
 
 
-def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_hi, box_vel,
-                 plate_shear, plate_normal, plate_fn, plate_ft, has_floor, floor_z, floor_vel, floor_shear,
-                 floor_fn, floor_ft, pos, vel, omega, radius, mass, inertia, active, imposed, force, torque,
-                 gravity, coef, dt, cundall, vmax, pos_at_build, remove_above, kill_box, removed_step,
-                 removed_reason, step1, e_sphere=None, e_wall=None, vbar=None):
+def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel, step1, e_sphere=None, e_wall=None,
+                 vbar=None):
     """Every sphere: its forces (pair slots if ``gather``, else force/torque already hold the pairs'
     sums; then plates, floor), the leapfrog and the removal check.
 
@@ -163,15 +162,23 @@ def _sphere_pass(n, gather, adj_start, contrib, cand_start, cand_p, box_lo, box_
     [m/s] (-1 if none), the largest squared displacement [m^2] since ``pos_at_build``, and whether a
     sphere was removed (recorded with step number ``step1``).
 
-    With ``e_sphere`` (the energy balance, ``engine.energy``), every sphere also records what the
+    With ``e_sphere`` (the energy balance's ``EnergyBook``, ``engine.energy``), every sphere also records what the
     energy pass after it needs: the slip loss of its wall contacts [J], their overlaps (floor:
     ``e_sphere[s, ES_FLOOR_DELTA]``, plate p: ``e_wall[s, p]``; -1 without contact), that it was
     advanced (ES_SEEN) and its v(n-1/2), w(n-1/2) in ``vbar``. Only stores of values the step has
     anyway: no new use of any product the forces use, so the same fused multiply-adds and the same
     bits as without (tested). Without it the pass compiles to the code it had before."""
+    (pos, vel, omega, radius, mass, inertia, active, imposed, remove_above, removed_step, removed_reason, force,
+     torque, pos_at_build) = spheres
+    (_, floor_shear, floor_fn, floor_ft, box_lo, box_hi, _, _, plate_shear, plate_normal, plate_fn, plate_ft, _,
+     cand_p) = walls
+    floor_z = walls.floor_z[0]
+    adj_start, contrib, cand_start = scratch.adj_start, scratch.contrib, scratch.cand_start
+    coef, gravity, dt, cundall, has_floor = params.coef, params.gravity, params.dt, params.cundall, params.has_floor
     kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
-    vmax2 = vmax * vmax
-    use_box = kill_box[4] != 0.0
+    vmax2 = params.vmax * params.vmax
+    use_box = params.kill_box_on
+    kill_box = params.kill_box
     xmin, xmax, ymin, ymax = kill_box[0], kill_box[1], kill_box[2], kill_box[3]
     first_bad = n
     max_disp2 = 0.0

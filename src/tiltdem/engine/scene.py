@@ -26,9 +26,8 @@ from ..contact.parameters import ContactLaw
 from ..errors import NumericalInstability
 from . import energy as EN
 from . import loop as L
-from .forces import MU
+from . import state as S
 from .neighbors import default_skin
-from .passes import ES_SIZE, SLOT_SIZE
 
 # relative tolerance of the sliding test (Contacts.sliding): a cut spring equals the cap to rounding
 SLIDING_RTOL = 1e-9
@@ -63,117 +62,78 @@ class Contacts:
 class Scene:
     """A DEM scene in the plane's frame (floor z = floor_z, any gravity vector).
 
-    Parameters: dt [s]; gravity [m/s^2] (3); contact: the law's coefficients; skin [m] of the
-    Verlet lists (default 0.2 R of the first spheres added); cundall: YADE's global damping lambda
-    (0 = off); vmax [m/s]: a sphere faster than this stops the run as unstable; trace_every: record
-    (t, kinetic energy, active count) every so many steps (0 = off; up to TRACE_CAPACITY rows, read
-    with ``trace_rows()``); threads: Numba threads for the
-    step (> 1 selects the threaded passes of ``engine.passes``, which give the same bits;
-    ``split_kernels`` forces the choice); energy_balance: keep the energy balance
-    (``engine.energy``, ``energy_terms()``; costs time, leaves the trajectory as it is).
+    Parameters: dt [s] (> 0); gravity [m/s^2] (3); contact: the law's coefficients; skin [m] of
+    the Verlet lists (default 0.2 R of the first spheres added); cundall: YADE's global damping
+    lambda in [0, 1) (0 = off); vmax [m/s]: a sphere faster than this stops the run as unstable;
+    trace_every: record (t, kinetic energy, active count) every so many steps (0 = off; up to
+    TRACE_CAPACITY rows, read with ``take_trace()`` or ``trace_rows()``); threads: Numba threads
+    for the step (> 1 selects the threaded passes of ``engine.passes``, which give the same bits);
+    threaded_passes: force the threaded passes on (True, e.g. on one thread, to compare them) or
+    off (False); energy_balance: keep the energy balance (``engine.energy``, ``energy_terms()``;
+    costs time, leaves the trajectory as it is).
+
+    The state lives in the named bundles of ``engine.state`` (``spheres``, ``pairs``, ``walls``,
+    ``params``, ``counts``, ...): read them, change them only through the methods.
     """
 
     def __init__(self, dt: float, gravity: Sequence[float], contact: ContactLaw, skin: float | None = None,
                  cundall: float = 0.0, vmax: float = 100.0, trace_every: int = 0, threads: int = 1,
-                 split_kernels: bool | None = None, energy_balance: bool = False):
+                 threaded_passes: bool | None = None, energy_balance: bool = False):
+        gravity_a = np.asarray(gravity, dtype=np.float64).reshape(-1).copy()
+        _check(math.isfinite(float(dt)) and float(dt) > 0.0, "dt", dt, "must be a finite time step > 0 s")
+        _check(gravity_a.shape == (3,) and bool(np.isfinite(gravity_a).all()), "gravity", gravity,
+               "must be 3 finite components [m/s^2]")
+        _check(skin is None or (math.isfinite(float(skin)) and float(skin) > 0.0), "skin", skin, "must be > 0 m")
+        _check(0.0 <= float(cundall) < 1.0, "cundall", cundall, "must be in [0, 1)")
+        _check(float(vmax) > 0.0, "vmax", vmax, "must be > 0 m/s (inf: no blow-up check)")
+        _check(int(trace_every) >= 0, "trace_every", trace_every, "must be >= 0 steps")
+        _check(int(threads) >= 1, "threads", threads, "must be >= 1")
         self.contact = contact
-        self.counters = np.zeros(L.N_COUNTERS, dtype=np.int64)
         self.threads = int(threads)
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {threads}")
-        # the threaded passes (engine.passes) for threads > 1; on request also with one thread
-        self.counters[L.C_SPLIT] = int(self.threads > 1 if split_kernels is None else split_kernels)
-        self.counters[L.C_REBUILD] = 1
-        self.counters[L.C_ENERGY] = int(bool(energy_balance))
-        self.energy = EN.new_accumulators()
-        self.fparams = np.zeros(L.N_FPARAMS)
-        self.fparams[L.F_DT] = dt
-        self.fparams[L.F_CUNDALL] = cundall
-        self.fparams[L.F_VMAX] = vmax
-        self._skin = skin
-        self.coef = np.array([[c.kn, c.kt, c.cn, c.ct, c.mu] for c in (contact.sphere, contact.wall)], dtype=np.float64)
-        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3).copy()
-        self.motion = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
-        self.kill_box = np.zeros(5)
-        self.floor_z = np.zeros(1)
-        self._alloc_spheres(0)
-        self.box_lo = np.zeros((0, 3))
-        self.box_hi = np.zeros((0, 3))
-        self.box_moves = np.zeros(0, dtype=np.int8)
-        self.box_disp = np.zeros((0, 3))
-        self._alloc_plate_state()
-        self._alloc_pairs(0)
-        self.trace = np.full((0, L.N_TRACE), np.nan)
+        self._skin = None if skin is None else float(skin)
+        self.params = S.Params(
+            dt=float(dt), skin=0.0 if skin is None else float(skin), cundall=float(cundall), vmax=float(vmax),
+            gravity=gravity_a, coef=contact.coefficient_table(), has_floor=False, floor_moves=True,
+            shake_amplitude=np.zeros(3), shake_period=0.0, shake_start=0.0, shake_end=0.0, kill_box=np.zeros(4),
+            kill_box_on=False, threaded=bool(self.threads > 1 if threaded_passes is None else threaded_passes),
+            track_energy=bool(energy_balance), trace_every=0)
+        self.counts = S.new_counts()
+        self.counts.rebuild[0] = 1
+        self.spheres = S.new_spheres(0)
+        self.walls = S.new_walls(0, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int8), 0.0)
+        self.pairs = S.new_pairs(16)
+        self._energy_acc = EN.new_accumulators()
+        self._new_scratch()
+        self.trace = S.Trace(rows=np.full((0, S.N_TRACE), np.nan))
         if trace_every > 0:
-            self.enable_trace(trace_every, self.TRACE_CAPACITY)
+            self.enable_trace(int(trace_every), self.TRACE_CAPACITY)
 
     # ------------------------------------------------------------------ allocation
-    def _alloc_spheres(self, n: int) -> None:
-        self.pos = np.zeros((n, 3))
-        self.vel = np.zeros((n, 3))
-        self.omega = np.zeros((n, 3))
-        self.radius = np.zeros(n)
-        self.mass = np.zeros(n)
-        self.inertia = np.zeros(n)
-        self.active = np.zeros(n, dtype=np.int8)
-        self.imposed = np.zeros(n, dtype=np.int8)
-        self.remove_above = np.full(n, np.inf)
-        self.removed_step = np.full(n, -1, dtype=np.int64)
-        self.removed_reason = np.zeros(n, dtype=np.int8)
-        self.force = np.zeros((n, 3))
-        self.torque = np.zeros((n, 3))
-        self.pos_at_build = np.zeros((n, 3))
-        self.floor_shear = np.zeros((n, 3))
-        self.floor_fn = np.zeros(n)
-        self.floor_ft = np.zeros((n, 3))
-
-    def _alloc_plate_state(self) -> None:
-        n, p = self.pos.shape[0], self.box_lo.shape[0]
-        self.plate_shear = np.zeros((n, p, 3))
-        self.plate_normal = np.zeros((n, p, 3))
-        self.plate_fn = np.zeros((n, p))
-        self.plate_ft = np.zeros((n, p, 3))
-        self.cand_s = np.zeros(max(n * p, 1), dtype=np.int64)
-        self.cand_p = np.zeros(max(n * p, 1), dtype=np.int64)
-        self.counters[L.C_NCAND] = 0
-        self.counters[L.C_REBUILD] = 1
-
-    def _alloc_pairs(self, capacity: int) -> None:
-        capacity = max(capacity, 16)
-        self.pair_i = np.zeros(capacity, dtype=np.int64)
-        self.pair_j = np.zeros(capacity, dtype=np.int64)
-        self.pair_shear = np.zeros((capacity, 3))
-        self.pair_normal = np.zeros((capacity, 3))
-        self.pair_fn = np.zeros(capacity)
-        self.pair_ft = np.zeros((capacity, 3))
-        self.tmp_i = np.zeros(capacity, dtype=np.int64)
-        self.tmp_j = np.zeros(capacity, dtype=np.int64)
-        self.tmp_shear = np.zeros((capacity, 3))
-        self.tmp_normal = np.zeros((capacity, 3))
-        self._alloc_scratch()
-
-    # rebuilt by the loop from the lists whenever it needs them: not part of the state
-    SCRATCH = ("adj_start", "cand_start", "slot", "contrib", "e_pair", "e_sphere", "e_wall", "vbar")
-
-    def _alloc_scratch(self) -> None:
-        """The passes' index and slot arrays (engine.passes) and the energy balance's per-pair and
-        per-sphere terms (engine.energy), sized for the spheres and pair capacity."""
-        n, capacity = self.pos.shape[0], self.pair_i.shape[0]
-        self.adj_start = np.zeros(n + 1, dtype=np.int64)
-        self.cand_start = np.zeros(n + 1, dtype=np.int64)
-        self.slot = np.zeros((capacity, 2), dtype=np.int64)
-        self.contrib = np.zeros((2 * capacity, SLOT_SIZE))
-        self.e_pair = np.zeros((capacity, EN.EP_SIZE))
-        self.e_sphere = np.zeros((n, ES_SIZE))
-        self.e_wall = np.zeros((n, self.box_lo.shape[0]))
-        self.vbar = np.zeros((n, 6))
+    def _new_scratch(self) -> None:
+        """The loop's scratch and the energy balance's step terms, sized for the spheres, plates and
+        pair capacity (the accumulators are kept)."""
+        n, capacity = self.n_spheres, self.pairs.i.shape[0]
+        self.scratch = S.new_scratch(n, capacity)
+        self.book = S.new_energy_book(self._energy_acc, n, self.walls.box_lo.shape[0], capacity)
 
     def _grow_pairs(self, needed: int) -> None:
-        old = (self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft)
-        n_pairs = int(self.counters[L.C_NPAIRS])
-        self._alloc_pairs(int(needed * 1.5) + 16)
-        for new, o in zip((self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft), old):
+        """Room for ``needed`` pairs and more; the pairs in use keep their state."""
+        n_pairs = self.n_pairs
+        old = self.pairs
+        self.pairs = S.new_pairs(max(int(needed * 1.5) + 16, 16))
+        for new, o in zip(self.pairs, old):
             new[:n_pairs] = o[:n_pairs]
+        self._new_scratch()
+
+    def set_threads(self, threads: int, threaded_passes: bool | None = None) -> None:
+        """Run the next steps on ``threads`` Numba threads (> 1: the threaded passes, or as
+        ``threaded_passes`` says); the trajectory's bits do not depend on it."""
+        _check(int(threads) >= 1, "threads", threads, "must be >= 1")
+        self.threads = int(threads)
+        self._set_params(threaded=bool(self.threads > 1 if threaded_passes is None else threaded_passes))
+
+    def _set_params(self, **changes) -> None:
+        self.params = self.params._replace(**changes)
 
     # ------------------------------------------------------------------ building
     def add_spheres(self, positions, radius, mass, velocities=None, spins=None, inertia=None) -> np.ndarray:
@@ -193,42 +153,50 @@ class Scene:
 
     def _add_spheres(self, positions, radius, mass, velocities, spins, inertia) -> np.ndarray:
         k = positions.shape[0]
-        n0 = self.pos.shape[0]
-        old = {name: getattr(self, name) for name in _SPHERE_ARRAYS}
-        self._alloc_spheres(n0 + k)
-        for name, arr in old.items():
-            getattr(self, name)[:n0] = arr
-        self.pos[n0:] = positions
-        if velocities is not None:
-            self.vel[n0:] = np.asarray(velocities, dtype=np.float64).reshape(k, 3)
-        if spins is not None:
-            self.omega[n0:] = np.asarray(spins, dtype=np.float64).reshape(k, 3)
-        self.radius[n0:] = radius
-        self.mass[n0:] = mass
-        self.inertia[n0:] = inertia
-        self.active[n0:] = 1
-        old_plate = (self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft)
-        self._alloc_plate_state()
-        for new, o in zip((self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft), old_plate):
+        n0 = self.n_spheres
+        old, old_walls = self.spheres, self.walls
+        sp = S.new_spheres(n0 + k)
+        for new, o in zip(sp, old):
             new[:n0] = o
-        self._alloc_pairs_for(n0 + k)
-        self._alloc_scratch()
+        sp.pos[n0:] = positions
+        if velocities is not None:
+            sp.vel[n0:] = np.asarray(velocities, dtype=np.float64).reshape(k, 3)
+        if spins is not None:
+            sp.omega[n0:] = np.asarray(spins, dtype=np.float64).reshape(k, 3)
+        sp.radius[n0:] = radius
+        sp.mass[n0:] = mass
+        sp.inertia[n0:] = inertia
+        sp.active[n0:] = 1
+        self.spheres = sp
+        self._new_walls(old_walls, n0, old_walls.box_lo.shape[0])
+        if self.pairs.i.shape[0] < 8 * (n0 + k):
+            self._grow_pairs(8 * (n0 + k))
+        self._new_scratch()
         if self._skin is None:
             self._skin = default_skin(float(radius[0]))
-        self.fparams[L.F_SKIN] = self._skin
-        self.counters[L.C_REBUILD] = 1
+        self._set_params(skin=self._skin)
         return np.arange(n0, n0 + k)
 
-    def _alloc_pairs_for(self, n: int) -> None:
-        if self.pair_i.shape[0] < 8 * n:
-            self._grow_pairs(8 * n)
+    def _new_walls(self, old: S.Walls, n_old: int, p_old: int, box_lo=None, box_hi=None, box_moves=None) -> None:
+        """Walls for the current spheres and the plates (``box_*``, default the old ones), keeping
+        the first ``n_old`` spheres' contacts on the floor and on the first ``p_old`` plates; the
+        plate candidates are rebuilt before the next step."""
+        w = S.new_walls(self.n_spheres, old.box_lo if box_lo is None else box_lo,
+                        old.box_hi if box_hi is None else box_hi, old.box_moves if box_moves is None else box_moves,
+                        float(old.floor_z[0]))
+        for name in ("floor_shear", "floor_fn", "floor_ft"):
+            getattr(w, name)[:n_old] = getattr(old, name)[:n_old]
+        for name in ("plate_shear", "plate_normal", "plate_fn", "plate_ft"):
+            getattr(w, name)[:n_old, :p_old] = getattr(old, name)[:n_old, :p_old]
+        self.walls = w
+        self.counts.n_cand[0] = 0
+        self.counts.rebuild[0] = 1
 
     def add_floor(self, z: float = 0.0, moves_with_container: bool = True) -> None:
         """An infinite floor plane at height z [m] with normal +z."""
         with self._energy_from_outside("initial"):
-            self.counters[L.C_HAS_FLOOR] = 1
-            self.floor_z[0] = z
-            self.motion[6] = 1.0 if moves_with_container else 0.0
+            self._set_params(has_floor=True, floor_moves=bool(moves_with_container))
+            self.walls.floor_z[0] = z
 
     def add_plate(self, lo: Sequence[float], hi: Sequence[float], moves_with_container: bool = True) -> int:
         """An axis-aligned box plate from corner lo to corner hi [m]; returns its index."""
@@ -237,140 +205,112 @@ class Scene:
         if np.any(hi_a <= lo_a):
             raise ValueError("plate corners must satisfy lo < hi on every axis")
         with self._energy_from_outside("initial"):
-            self._add_plate(lo_a, hi_a, moves_with_container)
-        return self.box_lo.shape[0] - 1
-
-    def _add_plate(self, lo_a: np.ndarray, hi_a: np.ndarray, moves_with_container: bool) -> None:
-        old_plate = (self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft)
-        self.box_lo = np.vstack([self.box_lo, lo_a])
-        self.box_hi = np.vstack([self.box_hi, hi_a])
-        self.box_moves = np.append(self.box_moves, np.int8(1 if moves_with_container else 0))
-        self.box_disp = np.zeros((self.box_lo.shape[0], 3))
-        p_old = old_plate[1].shape[1]
-        self._alloc_plate_state()
-        for new, o in zip((self.plate_shear, self.plate_normal, self.plate_fn, self.plate_ft), old_plate):
-            new[:, :p_old] = o
-        self._alloc_scratch()
+            w = self.walls
+            p_old = w.box_lo.shape[0]
+            self._new_walls(w, self.n_spheres, p_old, np.vstack([w.box_lo, lo_a]), np.vstack([w.box_hi, hi_a]),
+                            np.append(w.box_moves, np.int8(1 if moves_with_container else 0)))
+            self._new_scratch()
+        return self.walls.box_lo.shape[0] - 1
 
     def set_container_motion(self, amplitude: Sequence[float], period: float = 0.0, start: float = 0.0,
                              end: float = np.inf) -> None:
         """Velocity of the floor and moving plates: amplitude sin(2 pi (t - start)/period) [m/s] for
         start <= t < end (period 0: constant amplitude)."""
-        self.motion[:3] = np.asarray(amplitude, dtype=np.float64).reshape(3)
-        self.motion[3] = period
-        self.motion[4] = start
-        self.motion[5] = end
+        self._set_params(shake_amplitude=np.asarray(amplitude, dtype=np.float64).reshape(3).copy(),
+                         shake_period=float(period), shake_start=float(start), shake_end=float(end))
 
     def set_removal_box(self, xmin: float, xmax: float, ymin: float, ymax: float) -> None:
         """Spheres whose centre leaves this rectangle [m] are removed and counted as migrated."""
-        self.kill_box[:] = (xmin, xmax, ymin, ymax, 1.0)
+        self._set_params(kill_box=np.array([xmin, xmax, ymin, ymax], dtype=np.float64), kill_box_on=True)
 
     def impose_velocity(self, ids, velocity: Sequence[float], remove_above: float | None = None) -> None:
         """Block all degrees of freedom of ``ids`` and move them at ``velocity`` [m/s] (spin set to 0);
         remove them once their centre is above ``remove_above`` [m]."""
         ids = np.atleast_1d(ids)
+        sp = self.spheres
         with self._energy_from_outside("extraction"):  # the jump of their kinetic energy is the constraint's work
-            self.imposed[ids] = 1
-            self.vel[ids] = np.asarray(velocity, dtype=np.float64)
-            self.omega[ids] = 0.0
+            sp.imposed[ids] = 1
+            sp.vel[ids] = np.asarray(velocity, dtype=np.float64)
+            sp.omega[ids] = 0.0
         if remove_above is not None:
-            self.remove_above[ids] = remove_above
+            sp.remove_above[ids] = remove_above
 
     def remove(self, ids) -> None:
         """Remove spheres now (their contacts are erased at the next step)."""
+        sp = self.spheres
         ids = np.atleast_1d(ids)
-        ids = ids[self.active[ids] == 1]
+        ids = ids[sp.active[ids] == 1]
         with self._energy_from_outside("removed"):
-            self.active[ids] = 0
-        self.removed_step[ids] = self.step
-        self.removed_reason[ids] = L.REMOVED_BY_USER
-        self.counters[L.C_REBUILD] = 1  # the lists must never hold removed spheres
+            sp.active[ids] = 0
+        sp.removed_step[ids] = self.step
+        sp.removed_reason[ids] = L.REMOVED_BY_USER
+        self.counts.rebuild[0] = 1  # the lists must never hold removed spheres
 
     def rebuild_neighbours(self) -> None:
         """Ask for a neighbour-list rebuild before the next step (history is carried over)."""
-        self.counters[L.C_REBUILD] = 1
+        self.counts.rebuild[0] = 1
 
     def refresh_neighbours(self) -> None:
-        """Rebuild the neighbour lists now if they are out of date (used before measurements),
-        keeping the last step's pair forces (a rebuild starts its pairs' fn and ft at zero, which the
-        next step would overwrite; a measurement in between, e.g. right after a removal, must still
-        see them). The trajectory does not depend on them."""
-        if self.counters[L.C_REBUILD] == 0:
-            return
-        n_old = int(self.counters[L.C_NPAIRS])
-        n = max(self.n_spheres, 1)
-        old_keys = self.pair_i[:n_old].astype(np.int64) * n + self.pair_j[:n_old]
-        order = np.argsort(old_keys)
-        old_keys, old_fn, old_ft = old_keys[order], self.pair_fn[:n_old][order], self.pair_ft[:n_old][order]
-        self._rebuild_lists()
-        if n_old == 0:
-            return
-        n_new = int(self.counters[L.C_NPAIRS])
-        keys = self.pair_i[:n_new].astype(np.int64) * n + self.pair_j[:n_new]
-        at = np.minimum(np.searchsorted(old_keys, keys), n_old - 1)
-        found = np.flatnonzero(old_keys[at] == keys)
-        self.pair_fn[found] = old_fn[at[found]]
-        self.pair_ft[found] = old_ft[at[found]]
-
-    def _rebuild_lists(self) -> None:
-        """Rebuild the pair and plate lists (growing the pair arrays as needed)."""
-        while self.counters[L.C_REBUILD] != 0:
-            ok, needed = L.rebuild(self.pos, self.radius, self.active, self.pos_at_build, self.fparams[L.F_SKIN],
-                                   self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn,
-                                   self.pair_ft, self.tmp_i, self.tmp_j, self.tmp_shear, self.tmp_normal,
-                                   self.box_lo, self.box_hi, self.cand_s, self.cand_p, self.counters)
-            if ok:
-                self.box_disp[:] = 0.0
-            else:
+        """Rebuild the neighbour lists now if they are out of date (used before measurements). A
+        rebuild carries every pair's spring and last forces, so a measurement right after a removal
+        still sees them; the trajectory does not depend on when the lists are rebuilt."""
+        while self.counts.rebuild[0] != 0:
+            ok, needed = L.rebuild(self.spheres, self.pairs, self.walls, self.params.skin, self.counts, self.scratch)
+            if not ok:
                 self._grow_pairs(int(needed))
 
     # ------------------------------------------------------------------ running
     @property
     def dt(self) -> float:
         """The time step [s]."""
-        return float(self.fparams[L.F_DT])
+        return self.params.dt
 
     @dt.setter
     def dt(self, value: float) -> None:
         """Change the time step [s] between runs (no stability check: the loop's vmax stops a blow-up)."""
         value = float(value)
-        if not (math.isfinite(value) and value > 0.0):
-            raise ValueError(f"dt must be a finite time step > 0 s, got {value!r}")
-        self.fparams[L.F_DT] = value
-
-    @property
-    def neighbour_rebuilds(self) -> int:
-        """How many times the neighbour lists were rebuilt so far."""
-        return int(self.counters[L.C_NREBUILDS])
+        _check(math.isfinite(value) and value > 0.0, "dt", value, "must be a finite time step > 0 s")
+        self._set_params(dt=value)
 
     @property
     def step(self) -> int:
-        return int(self.counters[L.C_STEP])
+        return int(self.counts.step[0])
 
     @property
     def time(self) -> float:
         return self.step * self.dt
 
+    @property
+    def n_pairs(self) -> int:
+        """Pairs in the Verlet list (``pairs`` rows in use)."""
+        return int(self.counts.n_pairs[0])
+
+    @property
+    def neighbour_rebuilds(self) -> int:
+        """How many times the neighbour lists were rebuilt so far."""
+        return int(self.counts.n_rebuilds[0])
+
     TRACE_CAPACITY = 20_000  # rows of the trace that Scene(trace_every=...) keeps (then it stops; see enable_trace)
 
     def trace_rows(self) -> np.ndarray:
         """The trace rows recorded so far (``loop.TRACE_COLUMNS``), a copy."""
-        return self.trace[:int(self.counters[L.C_TRACE_N])].copy()
+        return self.trace.rows[:int(self.counts.trace_n[0])].copy()
 
     def take_trace(self) -> np.ndarray:
         """The trace rows recorded since the last call (a copy), and empty the buffer: (t, E_kinetic,
         N_active), then the energy balance's terms when the scene keeps it (``loop.TRACE_COLUMNS``)."""
-        m = int(self.counters[L.C_TRACE_N])
-        rows = self.trace[:m, :(L.N_TRACE if self.tracks_energy else 3)].copy()
-        self.counters[L.C_TRACE_N] = 0
+        m = int(self.counts.trace_n[0])
+        rows = self.trace.rows[:m, :(S.N_TRACE if self.tracks_energy else 3)].copy()
+        self.counts.trace_n[0] = 0
         return rows
 
     def enable_trace(self, every: int, capacity: int) -> None:
         """Record (t, kinetic energy, active count, the energy balance's terms) every ``every``
         steps, up to ``capacity`` rows (``loop.TRACE_COLUMNS``; the energy terms NaN unless tracked)."""
-        self.counters[L.C_TRACE_EVERY] = every
-        self.counters[L.C_TRACE_N] = 0
-        self.trace = np.full((capacity, L.N_TRACE), np.nan)
+        _check(int(every) >= 0, "every", every, "must be >= 0 steps")
+        self._set_params(trace_every=int(every))
+        self.counts.trace_n[0] = 0
+        self.trace = S.Trace(rows=np.full((int(capacity), S.N_TRACE), np.nan))
 
     def run(self, time: float | None = None, steps: int | None = None, chunk: int = 0,
             callback: Callable[["Scene"], bool | None] | None = None) -> int:
@@ -387,86 +327,83 @@ class Scene:
         into_chunk = 0  # steps done of the current chunk (a pair-list overflow stops the loop inside one)
         while remaining > 0:
             todo = min(chunk - into_chunk, remaining)
-            done = self._run_compiled(todo)
+            done, why, detail = self._run_compiled(todo)
             remaining -= done
             into_chunk += done
-            status = int(self.counters[L.C_STATUS])
-            if status == L.PAIRS_FULL:  # grow the lists and finish the same chunk: callbacks stay on the grid
-                self._grow_pairs(int(self.counters[L.C_BAD]))
+            if why == L.PAIRS_FULL:  # grow the lists and finish the same chunk: callbacks stay on the grid
+                self._grow_pairs(int(detail))
                 continue
             into_chunk = 0
-            if status == L.UNSTABLE:
-                i = int(self.counters[L.C_BAD])
+            if why == L.UNSTABLE:
+                i = int(detail)
+                sp = self.spheres
                 raise NumericalInstability(
                     f"numerical instability at step {self.step} (t = {self.time:.6f} s): sphere {i} has "
-                    f"velocity {self.vel[i].tolist()} m/s at {self.pos[i].tolist()} m; reduce dt or check the "
+                    f"velocity {sp.vel[i].tolist()} m/s at {sp.pos[i].tolist()} m; reduce dt or check the "
                     f"contact stiffness", sphere=i, step=self.step)
             if callback is not None and callback(self):
                 break
         return total - remaining
 
-    def _run_compiled(self, n_steps: int) -> int:
-        if self.counters[L.C_ENERGY] and math.isnan(self.energy[EN.E_INITIAL]):
+    def _run_compiled(self, n_steps: int) -> tuple[int, int, int]:
+        if self.tracks_energy and math.isnan(self._energy_acc[EN.E_INITIAL]):
             self._start_energy()
-        if self.counters[L.C_SPLIT]:
+        if self.params.threaded:
             import numba
 
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        return L.run_steps(
-            n_steps, self.counters, self.fparams, self.coef, self.gravity, self.motion, self.kill_box,
-            self.pos, self.vel, self.omega, self.radius, self.mass, self.inertia, self.active, self.imposed,
-            self.remove_above, self.removed_step, self.removed_reason, self.force, self.torque, self.pos_at_build,
-            self.pair_i, self.pair_j, self.pair_shear, self.pair_normal, self.pair_fn, self.pair_ft,
-            self.tmp_i, self.tmp_j, self.tmp_shear, self.tmp_normal,
-            self.floor_z, self.floor_shear, self.floor_fn, self.floor_ft,
-            self.box_lo, self.box_hi, self.box_moves, self.box_disp, self.plate_shear, self.plate_normal,
-            self.plate_fn, self.plate_ft, self.cand_s, self.cand_p, self.trace, self.adj_start, self.slot,
-            self.cand_start, self.contrib, self.energy, self.e_pair, self.e_sphere, self.e_wall, self.vbar)
+        done, why, detail = L.run_steps(n_steps, self.params, self.counts, self.spheres, self.pairs, self.walls,
+                                        self.scratch, self.book, self.trace)
+        return int(done), int(why), int(detail)
 
     # ------------------------------------------------------------------ energy balance
     @property
     def tracks_energy(self) -> bool:
         """Whether the loop keeps the energy balance (``energy_balance`` of the constructor)."""
-        return bool(self.counters[L.C_ENERGY])
+        return self.params.track_energy
+
+    @property
+    def energy(self) -> np.ndarray:
+        """The energy balance's accumulators [J] (``engine.energy``'s E_* indices; read only)."""
+        return self._energy_acc
 
     def _state_energy(self) -> tuple[float, float, float, float, float]:
         """(E_kin_trans, E_kin_rot, E_el_normal, E_el_tangential, E_grav) [J] now (engine.energy)."""
-        return EN.state_energy(self.pos, self.vel, self.omega, self.radius, self.mass, self.inertia, self.active,
-                               self.gravity, self.dt, self.coef, self.pair_i, self.pair_j, int(self.counters[L.C_NPAIRS]),
-                               self.pair_shear, bool(self.counters[L.C_HAS_FLOOR]), float(self.floor_z[0]),
-                               self.floor_shear, self.box_lo, self.box_hi, self.plate_shear)
+        return EN.state_energy(self.spheres, self.pairs, self.n_pairs, self.walls, self.params)
 
     def _start_energy(self) -> None:
         """Start the balance here: zero works, the energy now as the initial energy."""
         self.refresh_neighbours()  # the rebuild the first step would do, so that E_el counts every contact
         k_t, k_r, e_n, e_t, e_g = self._state_energy()
-        self.energy[:] = 0.0
-        self.energy[EN.E_INITIAL] = k_t + k_r + e_n + e_t + e_g
-        self.energy[EN.E_INITIAL_KE_EL] = k_t + k_r + e_n + e_t
-        self.energy[EN.E_INITIAL_EL] = e_n + e_t
+        acc = self._energy_acc
+        acc[:] = 0.0
+        acc[EN.E_INITIAL] = k_t + k_r + e_n + e_t + e_g
+        acc[EN.E_INITIAL_KE_EL] = k_t + k_r + e_n + e_t
+        acc[EN.E_INITIAL_EL] = e_n + e_t
 
     @contextlib.contextmanager
     def _energy_from_outside(self, to: str) -> Iterator[None]:
         """Book the change of the scene's energy that the block makes (spheres or walls added, a
         velocity imposed, spheres removed from Python) to the balance term ``to``: "initial",
         "extraction" or "removed". Nothing to book before the balance has started."""
-        if not (self.tracks_energy and not math.isnan(self.energy[EN.E_INITIAL])):
+        if not (self.tracks_energy and not math.isnan(self._energy_acc[EN.E_INITIAL])):
             yield
             return
         before = self._state_energy()
         yield
         after = self._state_energy()
+        acc = self._energy_acc
         d_total = sum(after) - sum(before)
         d_el = (after[2] + after[3]) - (before[2] + before[3])
         if to == "initial":
-            self.energy[EN.E_INITIAL] += d_total
-            self.energy[EN.E_INITIAL_KE_EL] += d_total - (after[4] - before[4])
-            self.energy[EN.E_INITIAL_EL] += d_el
+            acc[EN.E_INITIAL] += d_total
+            acc[EN.E_INITIAL_KE_EL] += d_total - (after[4] - before[4])
+            acc[EN.E_INITIAL_EL] += d_el
         elif to == "extraction":
-            self.energy[EN.W_EXTRACTION] += d_total
+            acc[EN.W_EXTRACTION] += d_total
         elif to == "removed":
-            self.energy[EN.E_REMOVED] -= d_total
-            self.energy[EN.E_REMOVED_EL] -= d_el
+            acc[EN.E_REMOVED] -= d_total
+            acc[EN.E_REMOVED_EL] -= d_el
         else:
             raise ValueError(f"unknown energy term {to!r}")
 
@@ -475,106 +412,159 @@ class Scene:
         and losses since the first step, the integrator's error, the residual and its scale. All NaN
         for a scene that does not track energy (or has not run yet)."""
         out = np.full(EN.N_COLUMNS, np.nan)
-        if self.tracks_energy and not math.isnan(self.energy[EN.E_INITIAL]):
-            EN.energy_row(out, 0, self.energy, *self._state_energy())
+        if self.tracks_energy and not math.isnan(self._energy_acc[EN.E_INITIAL]):
+            EN.energy_row(out, 0, self._energy_acc, *self._state_energy())
         return dict(zip(EN.COLUMNS, out.tolist()))
 
     # ------------------------------------------------------------------ exact restarts
+    def _bundles(self) -> dict[str, tuple]:
+        return {"spheres": self.spheres, "pairs": self.pairs, "walls": self.walls, "params": self.params,
+                "counts": self.counts, "energy": self.book, "trace": self.trace}
+
     def state(self) -> dict[str, np.ndarray]:
-        """Copies of every array the loop reads or writes (springs, lists, counters, ...), less its
-        scratch: with ``load_state`` on a scene built the same way, the run continues bit for bit."""
-        out = {name: value.copy() for name, value in self._arrays().items() if name not in self.SCRATCH}
-        out["_skin"] = np.array(np.nan if self._skin is None else self._skin)
+        """Copies of the state the loop reads and writes (``engine.state.SAVED``: "spheres.pos",
+        "pairs.shear", "counts.step", ...; no scratch): with ``load_state`` on a scene built the
+        same way, the run continues bit for bit (on any number of threads)."""
+        out = S.state_arrays(self._bundles())
+        out["skin_default"] = np.array(np.nan if self._skin is None else self._skin)
         return out
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore ``state()``: refuses a state that lacks one of this scene's arrays or whose arrays
-        have another dtype or shape (pair capacity aside); keys it does not know are ignored."""
-        mine = set(self._arrays()) - set(self.SCRATCH)
-        missing = mine - set(state)
-        if missing:
-            raise ValueError(f"scene state lacks {sorted(missing)}")
-        for name in mine:
-            old, new = getattr(self, name), np.asarray(state[name])
-            if new.dtype != old.dtype or (new.ndim != old.ndim):
-                raise ValueError(f"scene state array {name!r} has dtype {new.dtype}/{new.ndim}-d, expected {old.dtype}")
-            capacity_sized = name == "trace" or name.startswith(("pair_", "tmp_"))
-            if not capacity_sized and new.shape != old.shape:
+        """Restore ``state()``. Refuses (ValueError) a state whose keys are not exactly this scene's
+        (a state from another tiltdem, or not a scene state), or whose arrays have another dtype or
+        shape (the pair and trace capacities aside)."""
+        mine = S.state_arrays(self._bundles())
+        wanted = set(mine) | {"skin_default"}
+        if set(state) != wanted:
+            missing, unknown = sorted(wanted - set(state)), sorted(set(state) - wanted)
+            raise ValueError(f"not a state of this scene: lacks {missing}, has unknown {unknown}")
+        for name, old in mine.items():
+            new = np.asarray(state[name])
+            if new.dtype != old.dtype or new.ndim != old.ndim:
+                raise ValueError(f"scene state array {name!r} has dtype {new.dtype}/{new.ndim}-d, expected "
+                                 f"{old.dtype}/{old.ndim}-d")
+            if name not in S.CAPACITY_SIZED and new.shape != old.shape:
                 raise ValueError(f"scene state array {name!r} has shape {new.shape}, expected {old.shape}")
-            setattr(self, name, new.copy())
-        self._alloc_scratch()  # for the restored pair capacity
-        skin = float(state["_skin"])
-        self._skin = None if np.isnan(skin) else skin
 
-    def _arrays(self) -> dict[str, np.ndarray]:
-        return {name: value for name, value in vars(self).items() if isinstance(value, np.ndarray)}
+        def bundle(kind, name):
+            return kind(**{f: np.array(state[f"{name}.{f}"]) for f in kind._fields})
+
+        self.spheres = bundle(S.Spheres, "spheres")
+        self.pairs = bundle(S.Pairs, "pairs")
+        self.walls = bundle(S.Walls, "walls")
+        self.counts = bundle(S.Counts, "counts")
+        self.trace = bundle(S.Trace, "trace")
+        self._energy_acc = np.array(state["energy.acc"])
+        types = {f: type(getattr(self.params, f)) for f in S.SAVED["params"]}
+        self.params = self.params._replace(**{
+            f: (np.array(state[f"params.{f}"]) if types[f] is np.ndarray else types[f](state[f"params.{f}"][()]))
+            for f in S.SAVED["params"]})
+        self._new_scratch()  # for the restored pair capacity
+        skin = float(state["skin_default"])
+        self._skin = None if np.isnan(skin) else skin
 
     # ------------------------------------------------------------------ reading
     @property
     def n_spheres(self) -> int:
         """Spheres ever added (ids 0 .. n_spheres - 1)."""
-        return int(self.pos.shape[0])
+        return int(self.spheres.pos.shape[0])
 
     @property
     def ids(self) -> np.ndarray:
         """Ids of the spheres still in the scene."""
-        return np.flatnonzero(self.active)
+        return np.flatnonzero(self.spheres.active)
 
     @property
     def positions(self) -> np.ndarray:
         """Centres [m] of the spheres in the scene, in id order (a copy)."""
-        return self.pos[self.active == 1].copy()
+        return self.spheres.pos[self.spheres.active == 1].copy()
 
     @property
     def velocities(self) -> np.ndarray:
         """Velocities [m/s] (half-step, leapfrog) of the spheres in the scene, in id order."""
-        return self.vel[self.active == 1].copy()
+        return self.spheres.vel[self.spheres.active == 1].copy()
 
     @property
     def spins(self) -> np.ndarray:
         """Angular velocities [rad/s] of the spheres in the scene, in id order."""
-        return self.omega[self.active == 1].copy()
+        return self.spheres.omega[self.spheres.active == 1].copy()
+
+    # every sphere's array by id, inactive ones included (views of ``spheres``: read, do not write)
+    pos = property(lambda self: self.spheres.pos, doc="(n, 3) centres [m], by id")
+    vel = property(lambda self: self.spheres.vel, doc="(n, 3) half-step velocities [m/s], by id")
+    omega = property(lambda self: self.spheres.omega, doc="(n, 3) angular velocities [rad/s], by id")
+    radius = property(lambda self: self.spheres.radius, doc="(n,) radii [m], by id")
+    mass = property(lambda self: self.spheres.mass, doc="(n,) masses [kg], by id")
+    inertia = property(lambda self: self.spheres.inertia, doc="(n,) moments of inertia [kg m^2], by id")
+    active = property(lambda self: self.spheres.active, doc="(n,) 1 while in the scene, by id")
+    imposed = property(lambda self: self.spheres.imposed, doc="(n,) 1 if its velocity is imposed, by id")
+    removed_step = property(lambda self: self.spheres.removed_step, doc="(n,) the step it left at (-1: in)")
+    removed_reason = property(lambda self: self.spheres.removed_reason,
+                              doc="(n,) why it left (engine.removal: KEPT, EXTRACTED, MIGRATED, REMOVED_BY_USER)")
+    force = property(lambda self: self.spheres.force, doc="(n, 3) last step's contact forces [N], by id")
+    torque = property(lambda self: self.spheres.torque, doc="(n, 3) last step's contact torques [N m], by id")
+
+    def wall_loads(self) -> tuple[float, float]:
+        """The last step's total normal force [N] of the spheres in the scene on the floor, and on
+        the plates (all of them)."""
+        inside = self.spheres.active == 1
+        return float(self.walls.floor_fn[inside].sum()), float(self.walls.plate_fn[inside].sum())
+
+    def plates(self) -> tuple[np.ndarray, np.ndarray]:
+        """The plates' corners now: (lo, hi), each (p, 3) [m] (copies)."""
+        return self.walls.box_lo.copy(), self.walls.box_hi.copy()
+
+    def neighbour_lists(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The lists after ``refresh_neighbours``: (pair_i, pair_j, cand_s, cand_p) (copies): the
+        sphere pairs of the Verlet list (i < j) and the (sphere, plate) candidates."""
+        self.refresh_neighbours()
+        n_cand = int(self.counts.n_cand[0])
+        return (self.pairs.i[:self.n_pairs].copy(), self.pairs.j[:self.n_pairs].copy(),
+                self.walls.cand_s[:n_cand].copy(), self.walls.cand_p[:n_cand].copy())
 
     def kinetic_energy(self) -> float:
         """Translational + rotational kinetic energy [J] of the spheres in the scene."""
-        return float(L.kinetic_energy(self.vel, self.omega, self.mass, self.inertia, self.active))
+        sp = self.spheres
+        return float(L.kinetic_energy(sp.vel, sp.omega, sp.mass, sp.inertia, sp.active))
 
     def contacts(self) -> Contacts:
         """All contacts with delta >= 0 at the current positions, with forces from the last step."""
         self.refresh_neighbours()
+        sp, pr, w = self.spheres, self.pairs, self.walls
+        pos, radius, active = sp.pos, sp.radius, sp.active
         rows: list[tuple] = []
-        n_pairs = int(self.counters[L.C_NPAIRS])
+        n_pairs = self.n_pairs
         if n_pairs:
-            i, j = self.pair_i[:n_pairs], self.pair_j[:n_pairs]
-            d = self.pos[j] - self.pos[i]
+            i, j = pr.i[:n_pairs], pr.j[:n_pairs]
+            d = pos[j] - pos[i]
             dist = np.linalg.norm(d, axis=1)
-            delta = self.radius[i] + self.radius[j] - dist
-            keep = (delta >= 0) & (self.active[i] == 1) & (self.active[j] == 1)
+            delta = radius[i] + radius[j] - dist
+            keep = (delta >= 0) & (active[i] == 1) & (active[j] == 1)
             k = np.flatnonzero(keep)
             rows.append((np.zeros(k.size, int), i[k], j[k], delta[k], d[k] / dist[k, None],
-                         self.pair_fn[k], self.pair_ft[k], self._sliding(self.pair_fn[k], self.pair_shear[k], 0)))
-        if self.counters[L.C_HAS_FLOOR]:
-            delta = self.radius - (self.pos[:, 2] - self.floor_z[0])
-            k = np.flatnonzero((delta >= 0) & (self.active == 1))
+                         pr.fn[k], pr.ft[k], self._sliding(pr.fn[k], pr.shear[k], self.contact.sphere.mu)))
+        if self.params.has_floor:
+            delta = radius - (pos[:, 2] - w.floor_z[0])
+            k = np.flatnonzero((delta >= 0) & (active == 1))
             nrm = np.tile([0.0, 0.0, 1.0], (k.size, 1))
-            rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, self.floor_fn[k], self.floor_ft[k],
-                         self._sliding(self.floor_fn[k], self.floor_shear[k], 1)))
-        for p in range(self.box_lo.shape[0]):
-            closest = np.clip(self.pos, self.box_lo[p], self.box_hi[p])
-            d = self.pos - closest
+            rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, w.floor_fn[k], w.floor_ft[k],
+                         self._sliding(w.floor_fn[k], w.floor_shear[k], self.contact.wall.mu)))
+        for p in range(w.box_lo.shape[0]):
+            closest = np.clip(pos, w.box_lo[p], w.box_hi[p])
+            d = pos - closest
             dist = np.linalg.norm(d, axis=1)
             normal = d / np.where(dist > 0, dist, 1.0)[:, None]
             inside = np.flatnonzero(dist == 0)
             if inside.size:  # centre inside the box: out through the nearest face, as the kernel
-                gaps = np.hstack([self.pos[inside] - self.box_lo[p], self.box_hi[p] - self.pos[inside]])
+                gaps = np.hstack([pos[inside] - w.box_lo[p], w.box_hi[p] - pos[inside]])
                 face = gaps.argmin(axis=1)
                 normal[inside] = 0.0
                 normal[inside, face % 3] = np.where(face < 3, -1.0, 1.0)
                 dist[inside] = -gaps.min(axis=1)
-            delta = self.radius - dist
-            k = np.flatnonzero((delta >= 0) & (self.active == 1))
-            rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], normal[k],
-                         self.plate_fn[k, p], self.plate_ft[k, p], self._sliding(self.plate_fn[k, p], self.plate_shear[k, p], 1)))
+            delta = radius - dist
+            k = np.flatnonzero((delta >= 0) & (active == 1))
+            rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], normal[k], w.plate_fn[k, p],
+                         w.plate_ft[k, p], self._sliding(w.plate_fn[k, p], w.plate_shear[k, p], self.contact.wall.mu)))
         if not rows:
             e = np.zeros(0)
             return Contacts(e.astype(int), e.astype(int), e.astype(int), e, np.zeros((0, 3)), e, np.zeros((0, 3)),
@@ -582,12 +572,14 @@ class Scene:
         cols = list(zip(*rows))
         return Contacts(*(np.concatenate(c) for c in cols))
 
-    def _sliding(self, fn: np.ndarray, spring: np.ndarray, law: int) -> np.ndarray:
-        """Contacts.sliding for normal forces fn [N] and stored springs (n, 3) [N]; law 0 sphere, 1 wall."""
-        cap = self.coef[law, MU] * fn  # mu N
+    @staticmethod
+    def _sliding(fn: np.ndarray, spring: np.ndarray, mu: float) -> np.ndarray:
+        """Contacts.sliding for normal forces fn [N] and stored springs (n, 3) [N] of a law with friction mu."""
+        cap = mu * fn  # mu N
         return (fn > 0) & (np.linalg.norm(spring, axis=1) >= (1.0 - SLIDING_RTOL) * cap)
 
 
-_SPHERE_ARRAYS = ("pos", "vel", "omega", "radius", "mass", "inertia", "active", "imposed", "remove_above",
-                  "removed_step", "removed_reason", "force", "torque", "pos_at_build", "floor_shear",
-                  "floor_fn", "floor_ft")
+def _check(ok: bool, name: str, value, rule: str) -> None:
+    """Refuse a bad Scene argument with a message naming it and its allowed range."""
+    if not ok:
+        raise ValueError(f"{name} = {value!r}: {rule}")

@@ -17,9 +17,14 @@ from ..numerics import KERNEL
 
 
 @njit(**KERNEL)
-def lateral_fields(pos, radius, active, pair_i, pair_j, n_pairs, box_lo, box_hi, cand_s, cand_p, n_cand,
-                   kn_sphere, kn_wall, threshold):
-    """Return (z, E, n_fence) per sphere: lateral contact count, elastic energy [J], fence contacts."""
+def lateral_fields(pos, radius, active, pair_i, pair_j, box_lo, box_hi, cand_s, cand_p, kn_sphere, kn_wall, threshold):
+    """Return (z, E, n_fence) per sphere: lateral contact count, elastic energy [J], fence contacts.
+
+    pos [m], radius [m], active: per sphere; (pair_i, pair_j): the sphere pairs to test; (cand_s,
+    cand_p): the (sphere, plate) pairs to test, plate p the box box_lo[p]..box_hi[p] [m]; kn [N/m]
+    of the sphere-sphere and sphere-wall laws; threshold [m]."""
+    n_pairs = pair_i.shape[0]
+    n_cand = cand_s.shape[0]
     n = pos.shape[0]
     z = np.zeros(n, dtype=np.int64)
     e = np.zeros(n)
@@ -58,10 +63,7 @@ def lateral_fields(pos, radius, active, pair_i, pair_j, n_pairs, box_lo, box_hi,
 
 def scene_fields(scene, threshold: float = 0.0):
     """z_i, E_i [J] and fence-contact count of every sphere of a ``Scene`` (inactive ones get 0)."""
-    from ..engine import loop as L
-
-    scene.refresh_neighbours()
-    c = scene.counters
-    return lateral_fields(scene.pos, scene.radius, scene.active, scene.pair_i, scene.pair_j, int(c[L.C_NPAIRS]),
-                          scene.box_lo, scene.box_hi, scene.cand_s, scene.cand_p, int(c[L.C_NCAND]),
-                          scene.coef[0, 0], scene.coef[1, 0], threshold)
+    pair_i, pair_j, cand_s, cand_p = scene.neighbour_lists()
+    box_lo, box_hi = scene.plates()
+    return lateral_fields(scene.pos, scene.radius, scene.active, pair_i, pair_j, box_lo, box_hi, cand_s, cand_p,
+                          scene.contact.sphere.kn, scene.contact.wall.kn, threshold)

@@ -213,13 +213,13 @@ class Experiment:
         inside = self.inside_ids()
         migrated = (sc.removed_reason == L.MIGRATED) & (sc.removed_step > step_start) & (sc.removed_step <= sc.step)
         n_out = int(migrated.sum())
-        plate_fn = sc.plate_fn[sc.active == 1]
+        f_floor, f_fence = sc.wall_loads()
         row = {
             "n": n, "t": round(sc.time, 9), "N_in": n_in, "N_out": n_out, "r": migration_ratio(n_out, n_in),
             "z_mean": float(z[inside].mean()) if inside.size else math.nan,
             "E_elastic": float(e[inside].sum()), "E_kinetic": sc.kinetic_energy(), "extracted_id": extracted,
-            "N_active": int(sc.active.sum()), "F_floor": float(sc.floor_fn[sc.active == 1].sum()),
-            "F_fence": float(plate_fn.sum()), "step": sc.step,
+            "N_active": int(sc.active.sum()), "F_floor": f_floor,
+            "F_fence": f_fence, "step": sc.step,
         }
         if sc.tracks_energy:  # the energy balance's columns (the run file leaves them NaN otherwise)
             row.update(sc.energy_terms())

@@ -1,8 +1,9 @@
 """Checkpoints for exact restarts: ``RUN/checkpoint.npz``, written atomically between extractions.
 
-A checkpoint holds every array of the scene (positions, velocities, spins, the tangential springs of
-every sphere-sphere, floor and fence contact, the neighbour lists and their reference positions,
-counters: step and time; the energy balance's accumulators ``energy``, so that a resumed run
+A checkpoint holds the scene's state (``Scene.state()``: the fields of the engine's bundles that
+``engine.state.SAVED`` lists, as "scene__spheres.pos", ...: positions, velocities, spins, the
+tangential springs of every sphere-sphere, floor and fence contact, the neighbour lists and their
+reference positions, the step counters, the energy balance's accumulators, so that a resumed run
 continues the same totals), the extraction RNG's state, the table rows so far, the snapshots and
 collapse frames still held in memory, and the config hash and tiltdem version. It is a NumPy ``.npz``
 (no pickle): arrays by name, plus one JSON string ``meta``. Written to ``checkpoint.npz.tmp`` and
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-FORMAT = 2  # 2: the energy balance's accumulators (Scene.energy), wider trace and counters
+FORMAT = 3  # 3: the scene state as named bundles ("spheres.pos", ...; engine.state.SAVED); 2: energy accumulators
 NAME = "checkpoint.npz"
 
 
