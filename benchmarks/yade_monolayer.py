@@ -11,20 +11,9 @@ import sys
 import time
 
 from yade import O
-from yade.wrapper import (
-                          Bo1_Box_Aabb,
-                          Bo1_Sphere_Aabb,
-                          Bo1_Wall_Aabb,
-                          ForceResetter,
-                          Ig2_Box_Sphere_ScGeom,
-                          Ig2_Sphere_Sphere_ScGeom,
-                          Ig2_Wall_Sphere_ScGeom,
-                          InsertionSortCollider,
-                          InteractionLoop,
-                          Ip2_ViscElMat_ViscElMat_ViscElPhys,
-                          Law2_ScGeom_ViscElPhys_Basic,
-                          NewtonIntegrator,
-)
+from yade.wrapper import (Bo1_Box_Aabb, Bo1_Sphere_Aabb, Bo1_Wall_Aabb, ForceResetter, Ig2_Box_Sphere_ScGeom,
+                          Ig2_Sphere_Sphere_ScGeom, Ig2_Wall_Sphere_ScGeom, InsertionSortCollider, InteractionLoop,
+                          Ip2_ViscElMat_ViscElMat_ViscElPhys, Law2_ScGeom_ViscElPhys_Basic, NewtonIntegrator)
 
 sys.path.insert(0, "validation")  # yade_common; run from the repository root
 from yade_common import build_monolayer  # noqa: E402
