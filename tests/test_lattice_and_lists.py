@@ -266,3 +266,15 @@ def test_scene_refuses_bad_arguments_by_name(law, bad, name):
     with pytest.raises(ValueError, match="^dt = "):
         sc.dt = 0.0
     assert sc.dt == 1e-5
+
+
+def test_scene_refuses_a_bad_container_motion(law):
+    sc = Scene(dt=1e-5, gravity=(0.0, 0.0, -9.8), contact=law)
+    with pytest.raises(ValueError, match="^period = "):
+        sc.set_container_motion((0.1, 0.0, 0.0), period=-1.0)
+    with pytest.raises(ValueError, match="^end = "):
+        sc.set_container_motion((0.1, 0.0, 0.0), period=1.0, start=2.0, end=1.0)
+    with pytest.raises(ValueError, match="^amplitude = "):
+        sc.set_container_motion((0.1, float("inf"), 0.0))
+    with pytest.raises(ValueError, match="^removal box = "):
+        sc.set_removal_box(1.0, 0.0, 0.0, 1.0)

@@ -216,11 +216,17 @@ class Scene:
                              end: float = np.inf) -> None:
         """Velocity of the floor and moving plates: amplitude sin(2 pi (t - start)/period) [m/s] for
         start <= t < end (period 0: constant amplitude)."""
+        amplitude_a = np.asarray(amplitude, dtype=np.float64).reshape(-1)
+        _check(amplitude_a.shape == (3,) and bool(np.isfinite(amplitude_a).all()), "amplitude", amplitude,
+               "must be 3 finite components [m/s]")
+        _check(math.isfinite(period) and period >= 0.0, "period", period, "must be >= 0 s (0: constant velocity)")
+        _check(start <= end, "end", end, f"must be >= start = {start!r} s")
         self._set_params(shake_amplitude=np.asarray(amplitude, dtype=np.float64).reshape(3).copy(),
                          shake_period=float(period), shake_start=float(start), shake_end=float(end))
 
     def set_removal_box(self, xmin: float, xmax: float, ymin: float, ymax: float) -> None:
         """Spheres whose centre leaves this rectangle [m] are removed and counted as migrated."""
+        _check(xmin < xmax and ymin < ymax, "removal box", (xmin, xmax, ymin, ymax), "needs xmin < xmax and ymin < ymax")
         self._set_params(kill_box=np.array([xmin, xmax, ymin, ymax], dtype=np.float64), kill_box_on=True)
 
     def impose_velocity(self, ids, velocity: Sequence[float], remove_above: float | None = None) -> None:
