@@ -16,7 +16,9 @@ import pytest
 from tiltdem.cli import main
 from tiltdem.config import RunConfig
 from tiltdem.errors import ConfigError
-from tiltdem.protocol.experiment import Experiment, outcome_line
+from tiltdem.protocol.experiment import Experiment
+from tiltdem.protocol.stages import Protocol
+from tiltdem.protocol.summary import outcome_line
 
 QUICK = "settle_time = 0.2\nshake_time = 0.2\nrest_time = 0.1\ninterval = 0.2\n"
 # adaptive: the cap must leave room for rest_min_time + rest_window
@@ -106,14 +108,14 @@ def test_a_broken_display_cannot_fail_the_run(tmp_path, capsys, monkeypatch):
 
 
 def test_ctrl_c_leaves_the_bar_short_of_100(tmp_path, capsys, monkeypatch):
-    original = Experiment._add_row
+    from tiltdem.protocol import experiment, observers
 
-    def interrupt_at_2(self, row):
-        original(self, row)
-        if row["n"] == 2:
-            raise KeyboardInterrupt
+    class CtrlCAt2(observers.Observer):  # Ctrl-C once extraction 2's row is recorded
+        def row(self, exp, row, fields):
+            if row["n"] == 2:
+                raise KeyboardInterrupt
 
-    monkeypatch.setattr(Experiment, "_add_row", interrupt_at_2)
+    monkeypatch.setattr(experiment, "standard_observers", lambda cfg: observers.standard_observers(cfg) + [CtrlCAt2()])
     out = tmp_path / "r"
     assert main(["run", _toml(tmp_path, QUICK + "max_extractions = 5\n"), "--out", str(out)]) == 130
     err = capsys.readouterr().err
@@ -265,12 +267,12 @@ def test_a_run_stopped_early_is_undecided(tmp_path, capsys):
 
 def test_a_pile_emptied_by_the_last_allowed_extraction_is_none_not_undecided(tmp_path, monkeypatch):
     # a box with nothing inside after extraction 2: as if the last spheres had left
-    original = Experiment.inside_ids
+    original = Protocol.inside_ids
 
     def emptied(self):
         return original(self)[:0] if len(self.rows) > 2 else original(self)
 
-    monkeypatch.setattr(Experiment, "inside_ids", emptied)
+    monkeypatch.setattr(Protocol, "inside_ids", emptied)
     cfg = RunConfig.from_toml(_toml(tmp_path, QUICK + "max_extractions = 2\n"))
     s = Experiment(cfg).run().summary
     assert s["stopped_by"] == "empty" and s["regime"] == "none"

@@ -13,7 +13,9 @@ import pytest
 from tiltdem.config import RunConfig
 from tiltdem.errors import NumericalInstability
 from tiltdem.measure.regime import classify
-from tiltdem.protocol.experiment import STOPPED_BY, SUMMARY_KEYS, Experiment, run_experiment
+from tiltdem.protocol.experiment import Experiment, run_experiment
+from tiltdem.protocol.stages import STOPPED_BY
+from tiltdem.protocol.summary import SUMMARY_KEYS
 
 SHORT = dict(scale=1, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.25, max_extractions=4,
              snapshot_every=2)

@@ -115,9 +115,9 @@ def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
     assert main(["run", "--resume", str(out), "--theta", "25", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "another config" in err and "theta" in err
-    import tiltdem.protocol.experiment as E
+    import tiltdem.protocol.runfolder as R
 
-    monkeypatch.setattr(E, "__version__", "9.9.9")
+    monkeypatch.setattr(R, "__version__", "9.9.9")
     with pytest.raises(CheckpointError, match="tiltdem 0"):
         Experiment.resume(out)
     monkeypatch.undo()

@@ -81,4 +81,4 @@ def test_accepted_configs_run_or_stop_with_a_diagnostic(params):
     for row in result.rows:
         for key in ("t", "r", "E_elastic", "E_kinetic", "F_floor", "F_fence"):
             assert math.isfinite(row[key]), key
-        assert math.isfinite(row["z_mean"]) or row["N_in"] == 0 or not exp.inside_ids().size
+        assert math.isfinite(row["z_mean"]) or row["N_in"] == 0 or not exp.protocol.inside_ids().size

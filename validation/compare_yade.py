@@ -42,7 +42,7 @@ def main() -> None:
     exp = Experiment(RunConfig.build(scale=a.scale, theta=a.theta, wall_mass="yade", max_extractions=0))
     result = exp.run()
     z_ours, _, _ = scene_fields(exp.scene)
-    inside = exp.inside_ids()
+    inside = exp.protocol.inside_ids()
     print(f"N0 = {len(z_yade)}, theta = {a.theta} deg, after settle + shake + rest (4 s)")
     print(f"z0  YADE {z_yade.mean():.4f}   tiltdem {result.summary['z0']:.4f} (inside: {inside.size})")
     print("z_i histogram 0..6   YADE", np.bincount(z_yade, minlength=7).tolist())

@@ -106,7 +106,9 @@ def _fail(message: str) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .protocol.experiment import Experiment, ExtractionOrderError, outcome_line
+    from .protocol.experiment import Experiment
+    from .protocol.stages import ExtractionOrderError
+    from .protocol.summary import outcome_line
 
     overrides = {name: getattr(args, name) for name in (*RUN_FLAGS, "energy_balance")}
     if overrides["interval"] == "adaptive":
@@ -130,11 +132,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if exp is None:
         exp = Experiment(cfg)
     else:
-        print(f"resuming after extraction {exp._resume['n']} (t = {exp.scene.time:.1f} s)")
-    if cfg.threads > 1 and cfg.n0 < THREADS_PAY_FROM:
-        exp.warnings.append(f"threads = {cfg.threads} with N0 = {cfg.n0}: the threaded step pays from "
-                            f"{THREADS_PAY_FROM} spheres (docs/performance.md); below that it is slower than threads = 1")
-        print(f"tiltdem: warning: {exp.warnings[-1]}", file=sys.stderr)
+        print(f"resuming after extraction {exp.resumed_after} (t = {exp.scene.time:.1f} s)")
+    for text in exp.warnings:
+        print(f"tiltdem: warning: {text}", file=sys.stderr)
     cached = kernels_cached()
     if cached is not True and args.quiet:
         print(("compiling" if cached is False else "loading or compiling") + " the kernels (compiling: the first run "
@@ -247,44 +247,14 @@ def _run_status(folder: Path) -> str:
 
 def _resume(args: argparse.Namespace, overrides: dict):
     """The folder and an Experiment ready to continue it; ConfigError for anything that does not fit."""
-    import json
-
-    from .config import RunConfig
     from .protocol.experiment import Experiment
-    from .storage.checkpoint import CheckpointError
-    from .storage.output import run_folder_state
 
     out = Path(args.resume)
     if args.out and Path(args.out) != out:
         raise ConfigError("out", "--resume continues the run in its own folder; drop --out")
     if args.force:
         raise ConfigError("force", "--force starts a run afresh, --resume continues one: give one of them")
-    if not out.exists():
-        raise ConfigError("resume", f"no folder {out}")
-    if run_folder_state(out) != "run":
-        raise ConfigError("resume", f"{out} is not a run folder (no summary.json, run.h5 or checkpoint.npz)")
-    if _run_status(out) == "completed":
-        raise ConfigError("resume", f"{out} is a completed run: nothing to resume")
-    if not (out / "checkpoint.npz").exists():
-        raise ConfigError("resume", f"{out} has no checkpoint: the run stopped before its first one (written after "
-                                    f"the initial stage and every checkpoint_every extractions); start it again: "
-                                    f"the same command as before, with --force")
-    given = {k: v for k, v in overrides.items() if v is not None}
-    config = None
-    try:
-        if args.config or given:
-            import h5py
-
-            with h5py.File(out / "run.h5", "r") as h5:
-                stored = json.loads(h5.attrs["config"])
-            base = RunConfig.from_toml(args.config).model_dump() if args.config else stored
-            config = RunConfig.build(**{**base, **given})
-        exp = Experiment.resume(out, config)
-    except CheckpointError as exc:
-        raise ConfigError("resume", str(exc)) from None
-    except (OSError, KeyError) as exc:
-        raise ConfigError("resume", f"{out}: not a readable run folder ({exc})") from None
-    return out, exp
+    return out, Experiment.resume(out, args.config, overrides)
 
 
 def main(argv: list[str] | None = None) -> int:

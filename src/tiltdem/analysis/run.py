@@ -127,7 +127,7 @@ class Run:
 
     @cached_property
     def fence(self) -> Fence:
-        from ..protocol.experiment import lattice_and_fence
+        from ..protocol.setup import lattice_and_fence
 
         return lattice_and_fence(self.config)[1]
 

@@ -21,12 +21,23 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ConfigError
+
 FORMAT = 2  # 2: the energy balance's accumulators (Scene.energy), wider trace and counters
 NAME = "checkpoint.npz"
 
 
-class CheckpointError(Exception):
-    """A checkpoint that cannot be used: missing, damaged, or from another config or version."""
+class CheckpointError(ConfigError):
+    """A checkpoint that cannot be used: missing, damaged, or from another config or version (a
+    ``ConfigError`` of the parameter ``resume``: the run given to resume)."""
+
+    def __init__(self, message: str):
+        super().__init__("resume", message)
+
+
+def has_checkpoint(folder: Path) -> bool:
+    """True if ``folder`` holds a checkpoint to resume from."""
+    return (Path(folder) / NAME).exists()
 
 
 def _pack_states(prefix: str, states: list[dict[str, Any]], arrays: dict[str, np.ndarray]) -> list[dict]:

@@ -105,6 +105,21 @@ def run_folder_state(folder: Path) -> str:
     return "other" if any(folder.iterdir()) else "absent"
 
 
+def run_status(folder: Path) -> str:
+    """The ``status`` of a run folder's summary.json (completed, interrupted, failed), or why there is none."""
+    try:
+        return str(json.loads((folder / "summary.json").read_text()).get("status", "unknown status"))
+    except (OSError, ValueError):
+        return "no summary: killed, or still running"
+
+
+def stored_config(folder: Path) -> dict[str, Any]:
+    """The config a run folder's run.h5 was started with (its ``config`` attribute); OSError or
+    KeyError if the file cannot be read."""
+    with h5py.File(folder / "run.h5", "r") as h5:
+        return json.loads(h5.attrs["config"])
+
+
 def clear_run_folder(folder: Path) -> None:
     """Delete a run folder and everything in it (figures, movies, ParaView files too); refuses
     (ConfigError) a folder that is not a run folder."""
