@@ -50,4 +50,5 @@ def test_the_kernel_sources_of_tiltdem():
     names = {str(p.relative_to(pkg)) for p in kernel_sources(pkg)}
     assert {"engine/loop.py", "engine/passes.py", "engine/forces.py", "contact/law.py", "engine/columns.py",
             "measure/contacts.py", "numerics.py"} <= names
-    assert not names & {"cli.py", "engine/scene.py", "figures/runs.py", "storage/output.py", "protocol/experiment.py"}
+    assert not names & {"cli/run.py", "engine/scene.py", "figures/runs.py", "storage/output.py", "protocol/experiment.py",
+                         "protocol/stages.py", "protocol/observers/states.py"}

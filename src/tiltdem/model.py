@@ -149,3 +149,11 @@ def fit_runs(summaries: Sequence[dict]) -> ModelFit:
         phi = phi_c(band[0], n0)
     phi_measured = phi_c(nc.mean, n0) if nc.count else math.nan
     return ModelFit(z0, zc, nc, n0, band, phi, phi_measured)
+
+
+def fit_runs_per_n0(summaries: Sequence[dict]) -> list[ModelFit]:
+    """``fit_runs`` for the summaries of each N0, in increasing N0."""
+    by_n0: dict[int, list[dict]] = {}
+    for s in summaries:
+        by_n0.setdefault(int(s["N0"]), []).append(s)
+    return [fit_runs(group) for _, group in sorted(by_n0.items())]

@@ -8,11 +8,14 @@ psi6_i = | (1/N_i) sum_j exp(6 i theta_ij) | over the N_i neighbours j whose in-
 distance is below ``cutoff`` (default 1.2 d, between the first (1 d) and second (sqrt 3 d)
 neighbour shells of the lattice); 1 for a sphere whose neighbours sit on a hexagonal lattice,
 0 for a sphere with no neighbour.
+
+``sphere_fields(run, n)``: all of them for the spheres of one snapshot of a run (``tiltdem fields``).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -81,3 +84,38 @@ def contact_totals(position: np.ndarray, z: np.ndarray, d: float, threshold: flo
     split = contact_split(position, z, d, threshold)
     return {"in_row": int(split["in_row"].sum()) // 2, "inter_row": int(split["inter_row"].sum()) // 2,
             "fence": int(split["fence"].sum()), "z_mean": float(np.mean(z)) if len(z) else math.nan}
+
+
+@dataclass(frozen=True)
+class SphereFields:
+    """Per-sphere fields of one stored state of a run (``sphere_fields``)."""
+
+    n: int  # the extraction whose snapshot it is
+    t: float  # [s]
+    table: pd.DataFrame  # id, x_over_d, y_over_d, in_row, inter_row, fence, z, E [J], psi6, speed [m/s]
+    inside: np.ndarray  # (N,) bool: centre within the fence's footprint
+
+    def report(self) -> str:
+        """One line: the sphere counts, and z_mean, psi6_mean and the contacts of the spheres inside."""
+        sub = self.table[self.inside]
+        return (f"n = {self.n}, t = {self.t:.2f} s: {len(self.table)} spheres ({int(self.inside.sum())} inside); inside: "
+                f"z_mean = {sub['z'].mean():.3f}, psi6_mean = {sub['psi6'].mean():.3f}, contacts in-row = "
+                f"{int(sub['in_row'].sum())}, inter-row = {int(sub['inter_row'].sum())} (per-sphere counts), fence = "
+                f"{int(sub['fence'].sum())}")
+
+
+def sphere_fields(run, n: int | None = None) -> SphereFields:
+    """z_i, E_i, psi6, speed and the contact split of every sphere of ``run`` (``analysis.run.Run``)
+    in its snapshot n (default the last stored)."""
+    n = n if n is not None else run.snapshot_numbers[-1]
+    st = run.state_at(n)
+    d = run.d
+    df = contact_split(st.position, st.z, d, run.config.contact_threshold)
+    df.insert(0, "id", st.id)
+    df.insert(1, "x_over_d", st.position[:, 0] / d)
+    df.insert(2, "y_over_d", st.position[:, 1] / d)
+    df["E"] = st.E
+    df["psi6"] = psi6(st.position, d)
+    df["speed"] = st.speed
+    inside = st.inside if st.inside is not None else run.fence.inside(st.position)
+    return SphereFields(n, st.t, df, inside)

@@ -291,3 +291,24 @@ def open_frames(paths: Iterable[str | Path], status: str | None = "done"):
         df["sweep"] = str(cat.root)
         frames.append(df)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+# the columns ``tiltdem catalog`` shows (those the catalog has)
+SHOWN_COLUMNS = ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "z0", "n_c", "n_s", "z_c",
+                 "r_m", "regime", "stopped_by", "wall_time", "error")
+
+
+def status_counts(df) -> dict[str, int]:
+    """How many runs of a catalog frame are done, failed, pending and running."""
+    counts = df["status"].value_counts().to_dict() if not df.empty else {}
+    return {k: int(counts.get(k, 0)) for k in ("done", "failed", "pending", "running")}
+
+
+def shown_table(df):
+    """The ``SHOWN_COLUMNS`` of a catalog frame; a done run without regime (stopped before it could
+    decide) shows ``undecided``."""
+    shown = df[[c for c in SHOWN_COLUMNS if c in df.columns]].copy()
+    if "regime" in shown:
+        done = shown["status"] == "done"
+        shown.loc[done, "regime"] = shown.loc[done, "regime"].fillna("undecided")
+    return shown

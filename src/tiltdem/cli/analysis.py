@@ -19,14 +19,11 @@ import math
 import sys
 from pathlib import Path
 
-
-def _fail(message: str) -> int:
-    print(f"tiltdem: error: {message}", file=sys.stderr)
-    return 2
+from .errors import fail
 
 
 def _open_runs(folders):
-    from .run import Run
+    from ..analysis.run import Run
 
     return [Run(f) for f in folders]
 
@@ -34,15 +31,15 @@ def _open_runs(folders):
 def _guarded(func):
     """Turn the readable errors of reading runs and drawing into a one-line message and exit 2."""
     def wrapper(args: argparse.Namespace) -> int:
+        from ..analysis.run import RunFileError
         from ..figures.runs import FigureError
-        from .run import RunFileError
 
         try:
             return func(args)
         except (RunFileError, FigureError, ValueError) as exc:
-            return _fail(str(exc))
+            return fail(str(exc))
         except KeyError as exc:
-            return _fail(str(exc.args[0]) if exc.args else str(exc))
+            return fail(str(exc.args[0]) if exc.args else str(exc))
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
             return 130
@@ -64,22 +61,18 @@ def cmd_model(args: argparse.Namespace) -> int:
     from .. import model as M
 
     if args.runs:
-        runs = _open_runs(args.runs)
-        by_n0: dict[int, list[dict]] = {}
-        for r in runs:
-            by_n0.setdefault(r.n0, []).append(r.summary)
-        for n0, summaries in sorted(by_n0.items()):
-            print(M.fit_runs(summaries).report())
+        for fit in M.fit_runs_per_n0([r.summary for r in _open_runs(args.runs)]):
+            print(fit.report())
         return 0
     missing = [name for name in ("z0", "zc", "n0") if getattr(args, name) is None]
     if missing:
-        return _fail(f"give run folders, or --z0, --zc and --n0 (missing: {', '.join('--' + m for m in missing)})")
+        return fail(f"give run folders, or --z0, --zc and --n0 (missing: {', '.join('--' + m for m in missing)})")
     if args.n0 <= 2:
-        return _fail(f"n0 must be > 2, got {args.n0}")
+        return fail(f"n0 must be > 2, got {args.n0}")
     for name in ("z0", "zc"):
         v = getattr(args, name)
         if not (math.isfinite(v) and 0 < v <= 12):
-            return _fail(f"{name} must be in (0, 12], got {v:g}")
+            return fail(f"{name} must be in (0, 12], got {v:g}")
     n_c = M.n_c_predicted(args.z0, args.zc, args.n0)
     print(f"n_c = {n_c:.1f}   (eq. 6: ln(zc/z0) / ln(1 - 2/N0), z0 = {args.z0:g}, zc = {args.zc:g}, N0 = {args.n0})")
     print(f"phi_c = {M.phi_c(n_c, args.n0):.3f}   (eq. 7: phi_HE (1 - n_c/N0), phi_HE = {M.PHI_HE:.4f})")
@@ -125,26 +118,13 @@ cmd_energy = _single_run_figure("energy", "energy_trace")
 # ---------------------------------------------------------------------- fields, movie, export
 @_guarded
 def cmd_fields(args):
-    from .fields import contact_split, psi6
+    from ..analysis.fields import sphere_fields
 
     run = _open_runs([args.run])[0]
-    n = args.n if args.n is not None else run.snapshot_numbers[-1]
-    st = run.state_at(n)
-    d = run.d
-    df = contact_split(st.position, st.z, d, run.config.contact_threshold)
-    df.insert(0, "id", st.id)
-    df.insert(1, "x_over_d", st.position[:, 0] / d)
-    df.insert(2, "y_over_d", st.position[:, 1] / d)
-    df["E"] = st.E
-    df["psi6"] = psi6(st.position, d)
-    df["speed"] = st.speed
-    out = Path(args.out) if args.out else Path(run.folder) / f"fields_n{n:05d}.csv"
-    df.to_csv(out, index=False)
-    inside = st.inside if st.inside is not None else run.fence.inside(st.position)
-    sub = df[inside]
-    print(f"n = {n}, t = {st.t:.2f} s: {len(df)} spheres ({int(inside.sum())} inside); inside: z_mean = "
-          f"{sub['z'].mean():.3f}, psi6_mean = {sub['psi6'].mean():.3f}, contacts in-row = {int(sub['in_row'].sum())}, "
-          f"inter-row = {int(sub['inter_row'].sum())} (per-sphere counts), fence = {int(sub['fence'].sum())}")
+    fields = sphere_fields(run, args.n)
+    out = Path(args.out) if args.out else Path(run.folder) / f"fields_n{fields.n:05d}.csv"
+    fields.table.to_csv(out, index=False)
+    print(fields.report())
     print(f"wrote {out}")
     return 0
 
@@ -188,7 +168,7 @@ def cmd_export(args):
     from ..storage.vtk import export_run
 
     if not args.vtk:
-        return _fail("say which format: --vtk (ParaView PVD + VTU) is the one there is")
+        return fail("say which format: --vtk (ParaView PVD + VTU) is the one there is")
     run = _open_runs([args.run])[0]
     out = Path(args.out) if args.out else Path(run.folder) / "paraview"
     bar = None if args.quiet else _Bar("exporting")

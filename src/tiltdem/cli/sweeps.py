@@ -18,12 +18,8 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from .sweep import ORDERS
-
-
-def _fail(message: str) -> int:
-    print(f"tiltdem: error: {message}", file=sys.stderr)
-    return 2
+from ..sweeps.sweep import ORDERS
+from .errors import fail
 
 
 def _positive_int(name: str):
@@ -94,13 +90,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def figure_out(folders, name: str) -> Path:
     """Where a catalog figure goes by default: ``figures/<name>.png`` in the first sweep folder."""
-    from .catalog import catalog_path
+    from ..sweeps.catalog import catalog_path
 
     return catalog_path(folders[0]).parent / "figures" / f"{name}.png"
 
 
 def _frames(folders):
-    from .catalog import open_frames
+    from ..sweeps.catalog import open_frames
 
     try:
         return open_frames(folders, status=None)
@@ -109,16 +105,16 @@ def _frames(folders):
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .spec import load_sweep
-    from .sweep import run_sweep
+    from ..sweeps.spec import load_sweep
+    from ..sweeps.sweep import run_sweep
 
     try:
         sweep = load_sweep(args.sweep, out=args.out)
     except ConfigError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     if args.dry_run:
-        from .estimate import human, run_seconds, sweep_seconds
-        from .keys import run_key
+        from ..sweeps.estimate import human, run_seconds, sweep_seconds
+        from ..sweeps.keys import run_key
 
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
               f"estimated {human(sweep_seconds(sweep.runs))} on one core")
@@ -131,7 +127,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
                            progress=not args.quiet, order=args.order)
     except ConfigError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     except KeyboardInterrupt:
         print("interrupted: finished runs are in the catalog; run the same command to resume", file=sys.stderr)
         return 130
@@ -143,33 +139,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_catalog(args: argparse.Namespace) -> int:
+    from ..sweeps.catalog import shown_table, status_counts
+
     try:
         df = _frames(args.folders)
     except ConfigError as exc:
-        return _fail(str(exc))
-    counts = df["status"].value_counts().to_dict() if not df.empty else {}
-    print(", ".join(f"{k}: {counts.get(k, 0)}" for k in ("done", "failed", "pending", "running")))
+        return fail(str(exc))
+    print(", ".join(f"{k}: {v}" for k, v in status_counts(df).items()))
     if args.status:
         df = df[df["status"] == args.status]
-    cols = [c for c in ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "z0", "n_c",
-                        "n_s", "z_c", "r_m", "regime", "stopped_by", "wall_time", "error") if c in df.columns]
     if args.csv:
         df.to_csv(args.csv, index=False)
         print(f"wrote {args.csv}")
     else:
         import pandas as pd
 
-        shown = df[cols].copy()
-        if "regime" in shown:  # a done run without regime was stopped before it could decide
-            done = shown["status"] == "done"
-            shown.loc[done, "regime"] = shown.loc[done, "regime"].fillna("undecided")
         with pd.option_context("display.max_rows", 500, "display.width", 200, "display.max_colwidth", 60):
-            print(shown.to_string(index=False) if not df.empty else "(no runs)")
+            print(shown_table(df).to_string(index=False) if not df.empty else "(no runs)")
     return 0
 
 
 def cmd_phases(args: argparse.Namespace) -> int:
-    from .phases import phase_table
+    from ..sweeps.phases import phase_table
 
     try:
         df = _frames(args.folders)
@@ -178,7 +169,7 @@ def cmd_phases(args: argparse.Namespace) -> int:
         if bad or not by:
             raise ConfigError("by", f"unknown column {bad[0] if bad else '(none)'}")
     except ConfigError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     table = phase_table(df, by=by)
     if args.csv:
         table.to_csv(args.csv, index=False)
@@ -189,12 +180,12 @@ def cmd_phases(args: argparse.Namespace) -> int:
 
 
 def cmd_figure(args: argparse.Namespace) -> int:
-    from . import figures
+    from ..sweeps import figures
 
     try:
         df = _frames(args.folders)
     except ConfigError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     out = Path(args.out) if args.out else figure_out(args.folders, args.figure)
     try:
         if args.figure == "fig2":
@@ -202,7 +193,7 @@ def cmd_figure(args: argparse.Namespace) -> int:
         else:
             written = figures.FIGURES[args.figure](df, out, pdf=args.pdf)
     except figures.FigureDataError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     done = int((df["status"] == "done").sum()) if not df.empty else 0
     print(f"{args.figure}: {done} done run(s) -> " + ", ".join(str(p) for p in written))
     return 0

@@ -1,0 +1,7 @@
+"""``python -m tiltdem.cli ...`` is the same as the ``tiltdem`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
