@@ -78,6 +78,8 @@ class Observers:
     def row(self, row: dict[str, Any], fields: tuple) -> None:
         for o in self.items:
             o.row(self.exp, row, fields)
+        for o in self.items:
+            o.after_row(self.exp, row["n"])
 
     def note(self, text: str) -> None:
         for o in self.items:

@@ -11,6 +11,8 @@ here the triggers are the run's events, one hook each, and an observer overrides
 * ``stage_end(exp, n, stage)``: after each stage and each extraction's interval;
 * ``row(exp, row, fields)``: after each measurement, ``row`` as in ``storage.output.COLUMNS``
   (n = 0: the initial state; ``exp.rows`` holds it already) and ``fields`` = (z_i, E_i [J]) by id;
+* ``after_row(exp, n)``: once every observer has taken extraction n's row: a consistent point, where
+  a checkpoint is taken (so that it holds every observer's state after that row);
 * ``note(exp, text)``: a line for the run log (``Experiment.log``);
 * ``end(exp, summary)``: at the end, completed, interrupted or failed (``summary["status"]``).
 
@@ -40,6 +42,9 @@ class Observer:
         pass
 
     def row(self, exp, row: dict[str, Any], fields: tuple) -> None:
+        pass
+
+    def after_row(self, exp, n: int) -> None:
         pass
 
     def note(self, exp, text: str) -> None:

@@ -11,16 +11,16 @@ from .base import Observer, Periodic
 
 
 class Checkpoints(Observer):
-    """A checkpoint (``storage.checkpoint``) after extraction n's row for n = 0, every, 2 every, ...
-    unless the run stops there; only with a run folder. A completed run deletes its checkpoint."""
+    """A checkpoint (``storage.checkpoint``) once extraction n's row is taken by every observer, for
+    n = 0, every, 2 every, ... unless the run stops there; only with a run folder. A completed run
+    deletes its checkpoint."""
 
     def __init__(self, every: int):
         self.trigger = Periodic(every)
         self.count = 0
         self.time = 0.0  # wall time spent writing them [s]
 
-    def row(self, exp, row: dict[str, Any], fields: tuple) -> None:
-        n = row["n"]
+    def after_row(self, exp, n: int) -> None:
         if exp.files is None or not self.trigger(n) or exp.protocol.stop_reason(n) is not None:
             return
         self.write(exp, n)
