@@ -181,8 +181,8 @@ class Protocol:
     def inside_ids(self) -> np.ndarray:
         """Ids of the spheres in the scene whose centre lies within the fence's footprint."""
         sc = self.scene
-        ok = (sc.active == 1) & (sc.imposed == 0) & self.fence.inside(sc.pos)
-        return np.flatnonzero(ok)
+        ids = sc.ids
+        return ids[(sc.imposed[ids] == 0) & self.fence.inside(sc.positions)]
 
     def _record(self, n: int, n_in: int, step_start: int, extracted: int) -> None:
         """Measure the end of interval n, keep the row, and tell the observers (``exp.rows`` holds it)."""
