@@ -22,12 +22,23 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ConfigError
+
 FORMAT = 3  # 3: the scene state as named bundles ("spheres.pos", ...; engine.state.SAVED); 2: energy accumulators
 NAME = "checkpoint.npz"
 
 
-class CheckpointError(Exception):
-    """A checkpoint that cannot be used: missing, damaged, or from another config or version."""
+class CheckpointError(ConfigError):
+    """A checkpoint that cannot be used: missing, damaged, or from another config or version (a
+    ``ConfigError`` of the parameter ``resume``: the run given to resume)."""
+
+    def __init__(self, message: str):
+        super().__init__("resume", message)
+
+
+def has_checkpoint(folder: Path) -> bool:
+    """True if ``folder`` holds a checkpoint to resume from."""
+    return (Path(folder) / NAME).exists()
 
 
 def _pack_states(prefix: str, states: list[dict[str, Any]], arrays: dict[str, np.ndarray]) -> list[dict]:
