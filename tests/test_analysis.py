@@ -146,14 +146,12 @@ def test_fields_command(avalanche_run, tmp_path, capsys):
 def test_movie(avalanche_run, tmp_path):
     import imageio_ffmpeg
 
-    from tiltdem.figures.movie import movie_states
-
     out = tmp_path / "movie.mp4"
     assert main(["movie", str(avalanche_run), "--out", str(out), "--quiet", "--width", "320"]) == 0
     reader = imageio_ffmpeg.read_frames(str(out))
     meta = next(reader)
     frames = list(reader)
-    assert len(frames) == len(movie_states(Run(avalanche_run)))
+    assert len(frames) == len(Run(avalanche_run).states())
     w, h = meta["size"]
     assert w == 320 and h % 16 == 0
     first = np.frombuffer(frames[0], dtype=np.uint8)

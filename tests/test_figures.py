@@ -286,10 +286,10 @@ def test_fig5(avalanche_run, still_run, undecided_run, tmp_path, drawn):
 
 
 def test_movie_frame_is_readable(avalanche_run):
-    from tiltdem.figures.movie import MovieFigure, movie_states
+    from tiltdem.figures.movie import MovieFigure
 
     run = Run(avalanche_run)
-    states = movie_states(run)
+    states = run.states()
     for colour in ("z", "E"):
         movie = MovieFigure(run, states, colour, width_px=480)
         movie.show(states[0])

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..config import RunConfig
-from ..geometry.lattice import Fence
+from ..geometry.lattice import Fence, lattice_and_fence
 
 
 class RunFileError(Exception):
@@ -69,7 +69,7 @@ class State:
 
 class Run:
     """One run folder. ``table`` (DataFrame of extractions), ``summary``, ``config``, ``fence``,
-    ``snapshot_numbers``, ``snapshot(n)``, ``frames()``, ``trace``."""
+    ``snapshot_numbers``, ``snapshot(n)``, ``frames()``, ``states()``, ``trace``."""
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
@@ -127,8 +127,6 @@ class Run:
 
     @cached_property
     def fence(self) -> Fence:
-        from ..protocol.setup import lattice_and_fence
-
         return lattice_and_fence(self.config)[1]
 
     @property
@@ -244,6 +242,24 @@ class Run:
     def frames(self) -> list[State]:
         """The frames kept up to the avalanche (every ``frame_interval``), in time order."""
         return [self.frame(k) for k in range(self.frame_count)]
+
+    def states(self) -> list[State]:
+        """Every stored state in time order, as a movie or an export shows the run: the snapshots,
+        with the stored collapse frames in place of the intervals they cover, and the snapshot at
+        the end of the avalanche's interval; a snapshot and a frame at the same instant count once."""
+        frames = self.frames()
+        framed = {f.n for f in frames}
+        states: list[State] = [self.snapshot(n) for n in self.snapshot_numbers if n not in framed]
+        states += frames
+        if self.n_c is not None and self.n_c in self.snapshot_numbers:  # the end of the avalanche's interval
+            states.append(self.snapshot(self.n_c))
+        states.sort(key=lambda s: (s.t, 0 if s.kind == "frame" else 1))
+        out: list[State] = []
+        for s in states:
+            if out and abs(out[-1].t - s.t) < 1e-9:
+                continue
+            out.append(s)
+        return out
 
     def collapse_frames(self) -> list[State]:
         """Frames from the critical extraction n_s (the collapse onset) on."""

@@ -19,23 +19,6 @@ from . import draw
 Colouring = Literal["z", "E", "random"]
 
 
-def movie_states(run: Run) -> list[State]:
-    """Snapshots in order of n, with the stored collapse frames in place of the intervals they cover."""
-    frames = run.frames()
-    framed = {f.n for f in frames}
-    states: list[State] = [run.snapshot(n) for n in run.snapshot_numbers if n not in framed]
-    states += frames
-    if run.n_c is not None and run.n_c in run.snapshot_numbers:  # the end of the avalanche's interval
-        states.append(run.snapshot(run.n_c))
-    states.sort(key=lambda s: (s.t, 0 if s.kind == "frame" else 1))
-    out: list[State] = []
-    for s in states:  # a snapshot and a frame at the same instant: keep one
-        if out and abs(out[-1].t - s.t) < 1e-9:
-            continue
-        out.append(s)
-    return out
-
-
 def _even(pixels: float, block: int = 16) -> int:
     return max(block, int(round(pixels / block)) * block)
 
@@ -115,7 +98,7 @@ def write_movie(run: Run, out: str | Path, colour: Colouring = "z", fps: float =
         raise ValueError(f"colour must be 'z', 'E' or 'random', got {colour!r}")
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
-    states = movie_states(run)
+    states = run.states()
     if not states:
         raise ValueError(f"{run.folder}: no snapshots or frames stored: nothing to show")
     out = Path(out).with_suffix(".mp4")

@@ -96,3 +96,14 @@ def fence_for(lattice: np.ndarray, scale: int, d: float, height: float, thicknes
     y_last = lattice[:, 1].max()
     return Fence(x_min=x_axis - half, x_max=x_axis + half, y_min=y_first - a - gap, y_max=y_last + a + gap,
                  height=height, thickness=thickness)
+
+
+def lattice_and_fence(cfg) -> tuple[np.ndarray, Fence]:
+    """The initial lattice (N0, 3) [m] and the fence of a run config (``config.RunConfig``; read by
+    field name: ``scale``, ``diameter`` [m], and ``lattice_gap``, ``fence_height``, ``fence_thickness``,
+    ``fence_gap`` in diameters)."""
+    d = cfg.diameter
+    lattice = hexagonal_lattice(cfg.scale, d, gap=cfg.lattice_gap * d)
+    fence = fence_for(lattice, cfg.scale, d, cfg.fence_height * d, cfg.fence_thickness * d, gap=cfg.fence_gap * d,
+                      lattice_gap=cfg.lattice_gap * d)
+    return lattice, fence

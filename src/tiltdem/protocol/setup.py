@@ -10,25 +10,14 @@ import os
 import time as wallclock
 from pathlib import Path
 
-import numpy as np
-
 from ..config import RunConfig
 from ..engine.scene import Scene
-from ..geometry.lattice import Fence, fence_for, hexagonal_lattice
+from ..geometry.lattice import Fence, lattice_and_fence
 from ..measure.contacts import scene_fields
 
 # below this many spheres the threaded step is slower than the serial one (benchmarks/bench_threads.py,
 # docs/performance.md: 0.88x at 90 spheres, 1.30x at 372, 1.58x at 846 on 2 threads)
 THREADS_PAY_FROM = 372
-
-
-def lattice_and_fence(cfg: RunConfig) -> tuple[np.ndarray, Fence]:
-    """The initial lattice (N0, 3) [m] and the fence of a config."""
-    d = cfg.diameter
-    lattice = hexagonal_lattice(cfg.scale, d, gap=cfg.lattice_gap * d)
-    fence = fence_for(lattice, cfg.scale, d, cfg.fence_height * d, cfg.fence_thickness * d, gap=cfg.fence_gap * d,
-                      lattice_gap=cfg.lattice_gap * d)
-    return lattice, fence
 
 
 def build_scene(cfg: RunConfig) -> tuple[Scene, Fence]:

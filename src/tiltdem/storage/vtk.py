@@ -201,8 +201,6 @@ def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world",
     """Write ``out``/run.pvd, ``out``/contacts.pvd, ``out``/walls.vtu and one ``state_XXXXX.vtu`` and
     ``contacts_XXXXX.vtu`` per snapshot (and collapse frame); binary (zlib) or ASCII, floats in single
     precision (``float32``, the default) or double."""
-    from ..figures.movie import movie_states
-
     if frame not in ("world", "plane"):
         raise ValueError(f"frame must be 'world' or 'plane', got {frame!r}")
     cfg = run.config
@@ -223,7 +221,7 @@ def export_run(run, out: str | Path, frame: Literal["world", "plane"] = "world",
     fmt = dict(binary=binary, float32=float32)
     size = write_vtu(out / "walls.vtu", rot(all_pts), types, np.arange(len(all_pts)), offsets, {"fence": part}, **fmt)
 
-    states = movie_states(run) if include_frames else [run.snapshot(n) for n in run.snapshot_numbers]
+    states = run.states() if include_frames else [run.snapshot(n) for n in run.snapshot_numbers]
     spheres, contacts = [], []
     for k, st in enumerate(states):
         n_pts = len(st.id)
