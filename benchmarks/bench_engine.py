@@ -31,8 +31,10 @@ HERE = Path(__file__).resolve().parent
 def tiltdem_rate(scale: int, settle_steps: int, steps: int) -> float:
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     from tiltdem.config import RunConfig
+    from tiltdem.numerics import prepare_kernels
     from tiltdem.protocol.experiment import build_scene
 
+    prepare_kernels()  # before the first kernel call (numerics)
     cfg = RunConfig.build(scale=scale)
     scene, _ = build_scene(cfg)
     scene.run(steps=settle_steps)

@@ -18,6 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from tiltdem.config import RunConfig  # noqa: E402
+from tiltdem.numerics import prepare_kernels  # noqa: E402
 from tiltdem.protocol.experiment import build_scene  # noqa: E402
 
 VARIANTS = (("serial", 1, 0), ("threaded x1", 1, 1), ("threaded x2", 2, 1))
@@ -43,6 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
+    prepare_kernels()  # before the first kernel call (numerics)
     for scale in args.scales:
         scene = settled(scale)
         rates = {name: [] for name, _, _ in VARIANTS}

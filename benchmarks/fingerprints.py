@@ -87,6 +87,9 @@ def main() -> int:
     g.add_argument("--write", type=Path)
     g.add_argument("--check", type=Path)
     a = p.parse_args()
+    from tiltdem.numerics import prepare_kernels
+
+    prepare_kernels()  # before the first kernel call (numerics)
     got = {"trajectory_s2": trajectory(2), "trajectory_s3": trajectory(3), "run_s1": whole_run()}
     for k, v in got.items():
         print(f"{k}: {v}", flush=True)

@@ -13,6 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))  # for tests/reference.py
 
 from tiltdem import ContactLaw  # noqa: E402
+from tiltdem.numerics import prepare_kernels  # noqa: E402
 
 MASS = 2.93e-3  # kg, the paper's sphere
 RADIUS = 0.02  # m
@@ -22,6 +23,12 @@ RADIUS = 0.02  # m
 AVALANCHE = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, seed=1,
                  max_extractions=30)
 STILL = dict(scale=1, theta=10.0, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.3, max_extractions=2)
+
+
+def pytest_configure(config):
+    """Fresh kernel caches and the threading layer's priority before any test calls a kernel (some
+    call them directly, without a Scene; numerics.prepare_kernels)."""
+    prepare_kernels()
 
 
 def make_run(tmp_path_factory, name: str, **config) -> Path:

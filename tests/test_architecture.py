@@ -8,6 +8,8 @@ tiltdem module, also those inside functions (a lazy import is still a dependency
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -121,3 +123,18 @@ def test_the_check_sees_an_upward_import():
     assert layer_of("tiltdem.figures.movie") > layer_of("tiltdem.storage.vtk") == layer_of("tiltdem.storage.output")
     assert tiltdem_imports("from .. import __version__\n", "tiltdem.protocol.experiment") == [(1, "tiltdem")]
     assert tiltdem_imports("from .engine import loop as L\n", "tiltdem", is_package=True) == [(1, "tiltdem.engine.loop")]
+
+
+def test_importing_every_module_has_no_side_effects():
+    """Importing the whole package leaves Numba's configuration alone and does not touch the kernel
+    caches: that is ``numerics.prepare_kernels``'s job, called before the first kernel runs."""
+    names = [module_name(p) for p in MODULES if module_name(p) != "tiltdem.__main__"]
+    code = ("import numba, importlib\n"
+            "before = list(numba.config.THREADING_LAYER_PRIORITY)\n"
+            f"for name in {names!r}:\n"
+            "    importlib.import_module(name)\n"
+            "import tiltdem.numerics as N\n"
+            "assert list(numba.config.THREADING_LAYER_PRIORITY) == before, numba.config.THREADING_LAYER_PRIORITY\n"
+            "assert not N.kernels_prepared(), 'prepare_kernels ran at import'\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 import tiltdem
 from tiltdem.numerics import drop_stale_kernel_caches, kernel_sources
+
+pytestmark = pytest.mark.unit
 
 
 def _package(tmp_path):
@@ -52,3 +56,27 @@ def test_the_kernel_sources_of_tiltdem():
             "measure/contacts.py", "numerics.py"} <= names
     assert not names & {"cli/run.py", "engine/scene.py", "figures/runs.py", "storage/output.py", "protocol/experiment.py",
                          "protocol/stages.py", "protocol/observers/states.py"}
+
+
+def test_prepare_kernels_checks_the_caches_once_and_sets_the_threading_priority(monkeypatch):
+    import numba
+
+    from tiltdem import numerics
+
+    checks = []
+    monkeypatch.setattr(numerics, "_caches_checked", False)
+    monkeypatch.setattr(numerics, "drop_stale_kernel_caches", lambda: checks.append(1) or False)
+    for name in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(numba.config, "THREADING_LAYER_PRIORITY", ["tbb", "omp", "workqueue"])
+    numerics.prepare_kernels()
+    assert numerics.kernels_prepared() and checks == [1]
+    assert numba.config.THREADING_LAYER_PRIORITY == ["omp", "tbb", "workqueue"]
+    numba.config.THREADING_LAYER_PRIORITY = ["tbb", "omp", "workqueue"]  # what numba.config.reload_config() does
+    numerics.prepare_kernels()
+    assert checks == [1]  # the caches once per process
+    assert numba.config.THREADING_LAYER_PRIORITY == ["omp", "tbb", "workqueue"]  # the priority every time
+    monkeypatch.setenv("NUMBA_THREADING_LAYER_PRIORITY", "workqueue omp tbb")
+    numba.config.THREADING_LAYER_PRIORITY = ["workqueue", "omp", "tbb"]
+    numerics.prepare_kernels()
+    assert numba.config.THREADING_LAYER_PRIORITY == ["workqueue", "omp", "tbb"]  # the user's choice wins

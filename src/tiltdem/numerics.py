@@ -7,8 +7,17 @@
   bit-identical run to run on the same CPU and Numba version. A CPU without FMA rounds differently
   (last bits), which is why bit-equality is promised per machine, not across machines.
 
-Also here: the guard against stale caches of edited callees, the threading layer's priority, and
-the helper that builds one kernel both serial and threaded.
+Also here: the guard against stale caches of edited callees and the threading layer's priority,
+both applied by ``prepare_kernels()``, and the helper that builds one kernel both serial and threaded.
+
+Importing this module (or any of tiltdem) changes nothing: no cache file is touched and Numba's
+configuration is left as it is. ``prepare_kernels()`` must run before the first call of any kernel
+in the process, because a ``cache=True`` dispatcher loads its cache file, and Numba picks its
+threading layer, on that first call. ``Scene.__init__`` calls it (every kernel works on a scene's
+arrays), and so do ``protocol.experiment.warm_up_kernels``, the test suite's ``conftest.py`` (for the
+tests that call kernels directly) and the benchmarks. It is idempotent and cheap after the first
+call (the cache check runs once per process; the threading priority is set again each time, since
+``numba.config.reload_config()``, which the sweep's workers call, resets it).
 """
 
 import ast
@@ -79,16 +88,31 @@ def drop_stale_kernel_caches(package: Path = Path(__file__).resolve().parent) ->
     return True
 
 
-drop_stale_kernel_caches()
-
 # Threading layer for the threaded step (``threads`` > 1): GNU OpenMP first. Measured here, 2 threads
 # on 2 cores: the pair pass takes 0.54-0.57x the 1-thread time with OpenMP but 0.90x with TBB (whose
 # workers do not keep up with a few hundred microseconds of work per region) and 0.8-0.96x with
 # Numba's own workqueue, which is 2.5x slower to begin with. An explicit NUMBA_THREADING_LAYER or
 # NUMBA_THREADING_LAYER_PRIORITY wins.
-_layer_set_by_user = any(k in os.environ for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"))
-if not _layer_set_by_user:
-    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
+_caches_checked = False
+
+
+def prepare_kernels() -> None:
+    """Make the kernels ready to be called: drop stale caches (``drop_stale_kernel_caches``, once per
+    process) and prefer the threading layers of ``THREADING_LAYER_PRIORITY`` unless the environment
+    names one. Call it before the first kernel call of the process (see the module's docstring)."""
+    global _caches_checked
+    if not _caches_checked:
+        drop_stale_kernel_caches()
+        _caches_checked = True
+    if not any(k in os.environ for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY")):
+        numba.config.THREADING_LAYER_PRIORITY = list(THREADING_LAYER_PRIORITY)
+
+
+def kernels_prepared() -> bool:
+    """Whether ``prepare_kernels`` has run in this process."""
+    return _caches_checked
 
 
 def serial_and_threaded(fn):

@@ -14,6 +14,7 @@ from ..config import RunConfig
 from ..engine.scene import Scene
 from ..geometry.lattice import Fence, lattice_and_fence
 from ..measure.contacts import scene_fields
+from ..numerics import prepare_kernels
 
 # below this many spheres the threaded step is slower than the serial one (benchmarks/bench_threads.py,
 # docs/performance.md: 0.88x at 90 spheres, 1.30x at 372, 1.58x at 846 on 2 threads)
@@ -38,6 +39,7 @@ def warm_up_kernels(cfg: RunConfig) -> float:
     """Compile (first run) or load from the disk cache every kernel a run of ``cfg`` uses, on a
     throw-away 90-sphere scene of the same kind; returns the wall time it took [s]."""
     t0 = wallclock.perf_counter()
+    prepare_kernels()
     scene, _ = build_scene(cfg.model_copy(update={"scale": 1, "extraction_order": None}))
     scene.enable_trace(1, 4)
     scene.run(steps=1)
