@@ -55,4 +55,10 @@ def test_options():
 
 
 def test_stable_dt_accepts_default(law):
-    assert 4e-5 < law.max_stable_dt(MASS) < 1e-3
+    assert 4e-5 < law.max_stable_dt() < 1e-3
+    # the stiffest mode of the paper's law: the sphere-sphere tangential one, kt = 0.5 kn on (2/7) m/2
+    omega = math.sqrt(0.5e4 / ((2.0 / 7.0) * 0.5 * MASS))
+    assert law.max_stable_dt() == pytest.approx(0.2 * math.pi / omega, rel=1e-12)
+    assert law.max_stable_dt(fraction=0.1) == pytest.approx(0.5 * law.max_stable_dt(), rel=1e-12)
+    with pytest.raises(TypeError):  # the sphere mass it once took is refused, not read as the fraction
+        law.max_stable_dt(MASS)

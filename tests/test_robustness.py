@@ -64,7 +64,7 @@ def test_accepted_configs_run_or_stop_with_a_diagnostic(params):
                 rest_window=0.02, max_extractions=2, shake_velocity=min(0.1, 0.5 * params["vmax"]),
                 extraction_speed=min(0.5, 0.5 * params["vmax"]), checkpoint_every=0, **params)
     probe = RunConfig.build(**base)
-    dt_max = probe.contact_law().max_stable_dt(probe.mass)
+    dt_max = probe.contact_law().max_stable_dt()
     try:
         cfg = RunConfig.build(**{**base, "dt": fraction * dt_max})
     except ConfigError as exc:  # dt above the stability limit: refused up front, by name

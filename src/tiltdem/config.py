@@ -136,7 +136,7 @@ class RunConfig(BaseModel):
     @model_validator(mode="after")
     def _check_dt(self) -> "RunConfig":
         try:
-            dt_max = self.contact_law().max_stable_dt(self.mass)
+            dt_max = self.contact_law().max_stable_dt()
         except (ZeroDivisionError, OverflowError, ValueError) as exc:
             raise ValueError(f"kn = {self.kn:g} N/m with mass = {self.mass:g} kg gives no usable contact law "
                              f"({exc})") from None

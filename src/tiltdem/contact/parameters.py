@@ -161,7 +161,7 @@ class ContactLaw:
 
         return cls(sphere=family(m_ss, mu), wall=family(m_sw, mu if mu_wall is None else mu_wall))
 
-    def max_frequency(self, mass: float) -> float:
+    def max_frequency(self) -> float:
         """Highest contact angular frequency [rad/s] over the two families, normal and tangential.
 
         Tangential: a solid sphere's contact point has effective inertia (2/7) m_eff.
@@ -171,10 +171,12 @@ class ContactLaw:
             w = max(w, math.sqrt(c.kn / c.m_eff), math.sqrt(c.kt / ((2.0 / 7.0) * c.m_eff)))
         return w
 
-    def max_stable_dt(self, mass: float, fraction: float = 0.2) -> float:
-        """Largest time step [s] we accept: ``fraction`` of the shortest half period pi/omega_max.
+    def max_stable_dt(self, *, fraction: float = 0.2) -> float:
+        """Largest time step [s] we accept: ``fraction`` of the shortest half period pi/omega_max
+        (the masses are the families' effective masses; ``fraction`` is keyword-only, so that a call
+        that still passes a sphere mass fails instead of taking it for the fraction).
 
         YADE's explicit scheme was measured stable to 0.2 tc and marginal at 0.3 tc
         (docs/physics.md, "Integration"); 0.2 of the stiffest half period keeps that margin.
         """
-        return fraction * math.pi / self.max_frequency(mass)
+        return fraction * math.pi / self.max_frequency()
