@@ -15,7 +15,11 @@ from tiltdem.errors import NumericalInstability
 from tiltdem.measure.regime import classify
 from tiltdem.protocol.experiment import Experiment, run_experiment
 from tiltdem.protocol.stages import STOPPED_BY
-from tiltdem.protocol.summary import SUMMARY_KEYS
+
+# the keys of summary.json that README.md documents ("A run writes a folder": summary.json)
+README_SUMMARY_KEYS = ("N0", "theta", "scale", "mu", "fence_height", "kn", "dt", "seed", "z0", "n_c", "z_c", "r_m",
+                       "n_at_r_m", "N_out_at_r_m", "regime", "stopped_by", "n_s", "n_extractions", "steps", "sim_time",
+                       "wall_time", "compile_time", "version", "config", "config_hash", "status")
 
 SHORT = dict(scale=1, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.25, max_extractions=4,
              snapshot_every=2)
@@ -31,8 +35,8 @@ def short_run(tmp_path_factory):
 def test_run_folder(short_run):
     result, out = short_run
     summary = json.loads((out / "summary.json").read_text())
-    for key in SUMMARY_KEYS:
-        assert key in summary
+    for key in README_SUMMARY_KEYS:
+        assert key in summary, key
     assert summary["N0"] == 90 and summary["status"] == "completed"
     # stopped by max_extractions: undecided unless one of the four intervals was an avalanche
     assert summary["regime"] in (None, "triggered", "instant")

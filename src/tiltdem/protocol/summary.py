@@ -13,10 +13,6 @@ from .. import __version__
 from ..measure.regime import NOTABLE_MIGRATION, classify
 from .stages import Protocol
 
-SUMMARY_KEYS = ("N0", "theta", "scale", "mu", "fence_height", "kn", "dt", "seed", "z0", "n_c", "z_c", "r_m",
-                "n_at_r_m", "N_out_at_r_m", "regime", "stopped_by", "n_extractions", "steps", "sim_time", "wall_time",
-                "compile_time", "version")
-
 
 def summarize(p: Protocol, status: str, error: str | None, times: dict[str, Any]) -> dict[str, Any]:
     """The summary of the protocol ``p`` as it stands, ended with ``status`` (completed, interrupted,
