@@ -85,3 +85,35 @@ def test_cli_model(capsys):
     assert main(["model", "--z0", "5.22", "--n0", "846"]) == 2
     assert "--zc" in capsys.readouterr().err
     assert main(["model", "--z0", "5.22", "--zc", "-1", "--n0", "846"]) == 2
+
+
+def test_the_papers_numbers_and_eq6_live_only_in_model_py():
+    """The paper's z_0, z_c, its z_c band, phi_HE and its lower critical angle are numbers of
+    model.py; no other module writes them as literals or derives eq. 6's ln(1 - 2/N0) again."""
+    import ast
+    from pathlib import Path
+
+    import tiltdem
+
+    paper = {M.PAPER_Z0, M.PAPER_ZC, M.PAPER_ZC_MIN, M.PAPER_ZC_MAX, M.PAPER_LOWER_CRITICAL_ANGLE, round(M.PHI_HE, 4)}
+
+    def is_eq6_log(node) -> bool:  # log(1 - 2 / x), whatever the spelling of 1 and 2
+        if not (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None)) == "log"):
+            return False
+        arg = node.args[0] if node.args else None
+        return (isinstance(arg, ast.BinOp) and isinstance(arg.op, ast.Sub) and isinstance(arg.right, ast.BinOp)
+                and isinstance(arg.right.op, ast.Div) and getattr(arg.left, "value", None) == 1
+                and getattr(arg.right.left, "value", None) == 2)
+
+    found = []
+    package = Path(tiltdem.__file__).parent
+    for path in sorted(package.rglob("*.py")):
+        if path.name == "model.py" and path.parent == package:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and isinstance(node.value, float) and node.value in paper:
+                found.append(f"{path.relative_to(package)}:{node.lineno}: {node.value}")
+            if is_eq6_log(node):
+                found.append(f"{path.relative_to(package)}:{node.lineno}: eq. 6")
+    assert not found, found
+    assert is_eq6_log(ast.parse("np.log(1.0 - 2.0 / n0)").body[0].value)  # the check itself sees one

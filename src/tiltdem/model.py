@@ -9,6 +9,9 @@ Each extraction takes one sphere and, on average, two contacts from the spheres 
 
 Estimates from a set of runs (``Estimate``) give mean, standard deviation and the min-max band,
 as the paper's Fig. 6 does; ``n_c_band`` carries a band of z_c through eq. 6.
+
+This module is the one home of these equations and of the paper's numbers (``PAPER_*``): progress
+bars, time estimates and figures take them from here.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ PAPER_Z0 = 5.22
 PAPER_ZC = 4.27
 PAPER_ZC_MIN = 3.98
 PAPER_ZC_MAX = 4.51
+PAPER_LOWER_CRITICAL_ANGLE = 16.0  # [deg] no avalanche below it (Fig. 2b, mu = 0.7)
 
 
 def _check_n0(n0: int) -> None:
@@ -65,6 +69,14 @@ def n_c_predicted(z0: float, zc: float, n0: int) -> float:
     if not (z0 > 0 and zc > 0):
         raise ValueError(f"z0 and zc must be > 0, got z0 = {z0}, zc = {zc}")
     return math.log(zc / z0) / math.log(1.0 - 2.0 / n0)
+
+
+def paper_n_c(n0: int) -> int:
+    """The extraction at which a pile of N0 spheres is expected to collapse: eq. 6 with the paper's
+    z_0 and z_c, rounded up to a whole extraction (at least 1; 1 for N0 <= 2)."""
+    if not (isinstance(n0, (int, np.integer)) and n0 > 2):
+        return 1
+    return max(1, math.ceil(n_c_predicted(PAPER_Z0, PAPER_ZC, n0)))
 
 
 def n_c_exact(z0: float, zc: float, n0: int) -> int | None:

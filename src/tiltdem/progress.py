@@ -15,12 +15,11 @@ with one line on stderr. What it shows:
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from typing import Any, TextIO
 
-from .model import PAPER_Z0, PAPER_ZC, n_c_predicted
+from .model import paper_n_c
 
 
 def _clock(seconds: float) -> str:
@@ -38,7 +37,7 @@ class RunProgress:
         self.clock = clock  # wall clock [s]
         self.file = file if file is not None else sys.stderr
         self.t_stages = cfg.settle_time + cfg.shake_time + cfg.rest_time
-        self.model_n_c = max(1, math.ceil(n_c_predicted(PAPER_Z0, PAPER_ZC, cfg.n0))) if cfg.n0 > 2 else 1
+        self.model_n_c = paper_n_c(cfg.n0)
         self.fraction = 0.0
         self.ready: tuple[float, float, int] | None = None  # (wall, t, step) when the kernels were ready
         self.bar = None

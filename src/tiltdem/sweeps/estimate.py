@@ -2,9 +2,9 @@
 
 Cost = particle-steps / rate. The particle-steps follow the protocol: N0 spheres through settle,
 shake and rest, then one interval per extraction with one sphere fewer each time. The number of
-extractions is guessed from the paper: no avalanche below theta = 16 deg (every sphere extracted,
-up to ``max_extractions``), else the avalanche at the model's n_c = ln(4.27/5.22)/ln(1 - 2/N0),
-about N0/10. Instant avalanches (large theta, low mu, low fences) end much sooner, so for sweeps
+extractions is guessed from the paper: no avalanche below its lower critical angle (16 deg; every
+sphere extracted, up to ``max_extractions``), else the avalanche at eq. 6's n_c for the paper's z_0
+and z_c (``model.paper_n_c``), about N0/10. Instant avalanches (large theta, low mu, low fences) end much sooner, so for sweeps
 with many of them the estimate is an upper bound. With the adaptive interval an extraction's
 interval lasts about ``rest_min_time`` + 0.15 s (measured with rest_min_time = 0.3 s: 0.39 s a
 quiet interval at 90 spheres, 0.46 s at 846), but the avalanche's runs to the cap (``interval``).
@@ -15,12 +15,9 @@ about 9e6 particle-steps/s for N0 >= 372 and 6e6 for N0 = 90 on our 2-core devel
 
 from __future__ import annotations
 
-import math
-
 from ..config import RunConfig
-from ..model import PAPER_Z0, PAPER_ZC, n_c_predicted
+from ..model import PAPER_LOWER_CRITICAL_ANGLE, paper_n_c
 
-LOWER_CRITICAL_ANGLE = 16.0  # deg, the paper's Fig. 2b at mu = 0.7
 ADAPTIVE_EXTRA = 0.15  # s: an adaptive interval's mean length past rest_min_time (measured, docstring)
 
 
@@ -31,10 +28,10 @@ def rate(n0: int) -> float:
 
 def expected_extractions(cfg: RunConfig) -> int:
     n0 = cfg.n0
-    if cfg.theta < LOWER_CRITICAL_ANGLE:
+    if cfg.theta < PAPER_LOWER_CRITICAL_ANGLE:
         n = n0
     else:
-        n = int(math.ceil(n_c_predicted(PAPER_Z0, PAPER_ZC, n0))) if n0 > 2 else 1
+        n = paper_n_c(n0)
     if cfg.max_extractions is not None:
         n = min(n, cfg.max_extractions)
     return n
@@ -47,7 +44,7 @@ def run_seconds(cfg: RunConfig) -> float:
     n = expected_extractions(cfg)
     if cfg.adaptive_interval:
         per = min(cfg.interval, cfg.rest_min_time + ADAPTIVE_EXTRA)
-        avalanche = (cfg.interval - per) / cfg.dt * (n0 - n) if cfg.theta >= LOWER_CRITICAL_ANGLE else 0.0
+        avalanche = (cfg.interval - per) / cfg.dt * (n0 - n) if cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE else 0.0
     else:
         per, avalanche = cfg.interval, 0.0
     extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1)) + avalanche

@@ -23,19 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import default_values
 from ..figures.style import REGIME_MARKERS, UNDECIDED, figure, regime_name, save
-
-# the paper's model (eqs. 4-7) and its numbers
-Z0_PAPER = 5.22
-ZC_PAPER = 4.27
-ZC_BAND = (3.98, 4.51)
-DEFAULTS = {"mu": 0.7, "fence_height": 0.17, "kn": 1.0e4, "theta": 20.0}
+from ..model import PAPER_Z0, PAPER_ZC, PAPER_ZC_MAX, PAPER_ZC_MIN, n_c_predicted
 
 
-def n_c_model(n0, z0: float = Z0_PAPER, zc: float = ZC_PAPER):
-    """n_c = ln(z_c / z0) / ln(1 - 2 / N0) (paper eq. 6)."""
-    n0 = np.asarray(n0, dtype=float)
-    return np.log(zc / z0) / np.log(1.0 - 2.0 / n0)
+def n_c_model(n0, z0: float = PAPER_Z0, zc: float = PAPER_ZC) -> np.ndarray:
+    """eq. 6 (``model.n_c_predicted``) for each N0 of ``n0`` (whole numbers of spheres)."""
+    return np.array([n_c_predicted(z0, zc, int(n)) for n in np.atleast_1d(n0)])
 
 
 class FigureDataError(ValueError):
@@ -90,9 +85,10 @@ def _stats(df, x: str, y: str):
 
 
 # ---------------------------------------------------------------------- Figure 2
-def figure2_panels(df, mu: float = DEFAULTS["mu"], width_c: float = 24.0) -> str:
-    """The panels of Figure 2 the catalog supports: a and b with done runs at ``mu``, c with two or
-    more values of mu at W = ``width_c`` d."""
+def figure2_panels(df, mu: float | None = None, width_c: float = 24.0) -> str:
+    """The panels of Figure 2 the catalog supports: a and b with done runs at ``mu`` (default: the
+    run's default mu), c with two or more values of mu at W = ``width_c`` d."""
+    mu = default_values()["mu"] if mu is None else mu
     df = _done(df)
     if df.empty:
         return ""
@@ -101,11 +97,13 @@ def figure2_panels(df, mu: float = DEFAULTS["mu"], width_c: float = 24.0) -> str
     return ("ab" if not at_mu.empty else "") + ("c" if at_w["mu"].round(6).nunique() > 1 else "")
 
 
-def figure2(df, out: str | Path, mu: float = DEFAULTS["mu"], width_c: float = 24.0, pdf: bool = False,
+def figure2(df, out: str | Path, mu: float | None = None, width_c: float = 24.0, pdf: bool = False,
             panels: str | None = None) -> list[Path]:
-    """Figure 2 of the paper from the runs in ``df``: (a) r_m vs theta for each W (at ``mu``);
-    (b) the regimes in the (W/d, theta) plane (at ``mu``); (c) the regimes in the (mu, theta) plane
-    for W = ``width_c`` d. ``panels`` None: those the data supports (``figure2_panels``)."""
+    """Figure 2 of the paper from the runs in ``df``: (a) r_m vs theta for each W (at ``mu``, default
+    the run's default mu); (b) the regimes in the (W/d, theta) plane (at ``mu``); (c) the regimes in
+    the (mu, theta) plane for W = ``width_c`` d. ``panels`` None: those the data supports
+    (``figure2_panels``)."""
+    mu = default_values()["mu"] if mu is None else mu
     df = _done(df)
     if panels is None:
         panels = figure2_panels(df, mu, width_c)
@@ -169,9 +167,9 @@ def _regime_plane(ax, table, x: str, y: str) -> None:
 
 
 # ---------------------------------------------------------------------- Figure 6
-def figure6(df, out: str | Path, pdf: bool = False, z0: float = Z0_PAPER) -> list[Path]:
+def figure6(df, out: str | Path, pdf: bool = False, z0: float = PAPER_Z0) -> list[Path]:
     """z_c (a) and n_c (b) against N0 for each theta: mean +- std over seeds, with the model's line
-    (z_c = 4.27) and band (3.98-4.51)."""
+    (the paper's z_c) and band (its z_c min-max), ``model.PAPER_*``."""
     df = _done(df)
     fig, (ax_z, ax_n) = figure(1, 2, figsize=(8.6, 3.6))
     have = df[df["regime"] == "triggered"] if not df.empty else df  # the avalanches the model describes
@@ -188,11 +186,11 @@ def figure6(df, out: str | Path, pdf: bool = False, z0: float = Z0_PAPER) -> lis
                         marker=MARKERS[k % len(MARKERS)], ms=4, capsize=2, ls="none",
                         label=rf"$\theta$ = {theta:g}°")
     n0_max = max(2400.0, float(have["N0"].max()) if not have.empty else 0.0)
-    n0 = np.linspace(60.0, n0_max, 300)
-    ax_z.axhline(ZC_PAPER, color="k", ls="--", lw=1, label=r"model $\bar z_c$ = 4.27")
-    ax_z.axhspan(*ZC_BAND, color="0.85", zorder=0)
+    n0 = np.unique(np.linspace(60.0, n0_max, 300).astype(int))
+    ax_z.axhline(PAPER_ZC, color="k", ls="--", lw=1, label=rf"model $\bar z_c$ = {PAPER_ZC:g}")
+    ax_z.axhspan(PAPER_ZC_MIN, PAPER_ZC_MAX, color="0.85", zorder=0)
     ax_n.plot(n0, n_c_model(n0, z0), "k--", lw=1, label="model")
-    ax_n.fill_between(n0, n_c_model(n0, z0, ZC_BAND[1]), n_c_model(n0, z0, ZC_BAND[0]), color="0.85", zorder=0)
+    ax_n.fill_between(n0, n_c_model(n0, z0, PAPER_ZC_MAX), n_c_model(n0, z0, PAPER_ZC_MIN), color="0.85", zorder=0)
     ax_z.set(xlabel=r"$N_0$", ylabel=r"$\bar z_c$", title=r"(a) critical coordination")
     ax_n.set(xlabel=r"$N_0$", ylabel=r"$n_c$", title=r"(b) critical extractions")
     ax_z.set_xlim(0, 1.04 * n0_max)
@@ -228,7 +226,7 @@ VS = {
 }
 
 
-def figure_vs(df, x: str, out: str | Path, pdf: bool = False, z0: float = Z0_PAPER, number: int | None = None) -> list[Path]:
+def figure_vs(df, x: str, out: str | Path, pdf: bool = False, z0: float = PAPER_Z0, number: int | None = None) -> list[Path]:
     """z_c (a) and n_c (b) against ``x`` (``mu``, ``fence_height`` or ``kn_Pd``), mean +- std over
     seeds, with the model's z_c and n_c (for the N0 of the runs) as dashed lines and bands."""
     df = _done(df)
@@ -247,13 +245,14 @@ def figure_vs(df, x: str, out: str | Path, pdf: bool = False, z0: float = Z0_PAP
             s = _stats(g[g[col].notna()], "_x", col)
             ax.errorbar(_dodged(s["_x"], k, len(groups), span, logx), s["mean"], yerr=s["std"],
                         marker=MARKERS[k % len(MARKERS)], ms=4, capsize=2, label=label)
-    ax_z.axhline(ZC_PAPER, color="k", ls="--", lw=1, label=r"model $\bar z_c$")
-    ax_z.axhspan(*ZC_BAND, color="0.85", zorder=0)
+    ax_z.axhline(PAPER_ZC, color="k", ls="--", lw=1, label=r"model $\bar z_c$")
+    ax_z.axhspan(PAPER_ZC_MIN, PAPER_ZC_MAX, color="0.85", zorder=0)
     n0s = sorted(have["N0"].unique()) if not have.empty else []
     if len(n0s) == 1:
         n0 = n0s[0]
-        ax_n.axhline(float(n_c_model(n0, z0)), color="k", ls="--", lw=1, label=rf"model, $N_0$ = {n0}")
-        ax_n.axhspan(float(n_c_model(n0, z0, ZC_BAND[1])), float(n_c_model(n0, z0, ZC_BAND[0])), color="0.85", zorder=0)
+        ax_n.axhline(n_c_predicted(z0, PAPER_ZC, int(n0)), color="k", ls="--", lw=1, label=rf"model, $N_0$ = {n0}")
+        ax_n.axhspan(n_c_predicted(z0, PAPER_ZC_MAX, int(n0)), n_c_predicted(z0, PAPER_ZC_MIN, int(n0)), color="0.85",
+                     zorder=0)
     prefix = f"Fig. {number}: " if number else ""
     ax_z.set(xlabel=xlabel, ylabel=r"$\bar z_c$", title=f"{prefix}(a) " + r"$\bar z_c$ vs " + what)
     ax_n.set(xlabel=xlabel, ylabel=r"$n_c$", title=f"(b) $n_c$ vs {what}")
