@@ -8,12 +8,23 @@ import signal
 import sys
 from pathlib import Path
 
+import numba
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))  # for tests/reference.py
 
 from tiltdem import ContactLaw  # noqa: E402
 from tiltdem.numerics import prepare_kernels  # noqa: E402
+
+# NUMBA_DISABLE_JIT=1 runs the kernels as plain Python (coverage of kernel code; the unit tier,
+# `pytest -m unit`, passes that way too). Tests that need compiled code say so with this mark.
+JIT_DISABLED = bool(numba.config.DISABLE_JIT)
+
+
+def needs_jit(why: str):
+    """Skip a test under NUMBA_DISABLE_JIT=1, saying ``why``."""
+    return pytest.mark.skipif(JIT_DISABLED, reason=f"needs compiled kernels (NUMBA_DISABLE_JIT=1): {why}")
+
 
 MASS = 2.93e-3  # kg, the paper's sphere
 RADIUS = 0.02  # m

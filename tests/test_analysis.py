@@ -26,6 +26,7 @@ def _bulk(lattice: np.ndarray) -> np.ndarray:
     return (x > x.min() + 0.9 * D) & (x < x.max() - 0.9 * D) & (y > y.min() + 0.5 * D) & (y < y.max() - 0.5 * D)
 
 
+@pytest.mark.unit
 def test_perfect_lattice_has_z6_and_psi6_one_in_the_bulk():
     lattice = hexagonal_lattice(2, D, gap=-1e-6 * D)  # neighbours overlap by 1e-6 d: every contact counts
     i, j, _ = pairs_within(lattice, D)
@@ -40,6 +41,7 @@ def test_perfect_lattice_has_z6_and_psi6_one_in_the_bulk():
     np.testing.assert_allclose(psi6(lattice, D), 1.0, atol=1e-12)
 
 
+@pytest.mark.unit
 def test_touching_lattice_has_no_contacts_and_disorder_lowers_psi6():
     lattice = hexagonal_lattice(1, D, gap=1e-9 * D)
     assert len(pairs_within(lattice, D)[0]) == 0  # delta < 0: no contact (the rule is delta > 0)

@@ -21,6 +21,7 @@ from tiltdem.cli import main
     (["--dt", "1e-3"], "dt", "<= 0.000182 s"),
     (["--interval", "0"], "interval", "(0, 10000] s"),
 ])
+@pytest.mark.unit
 def test_bad_values_are_refused(args, parameter, allowed, capsys, tmp_path):
     code = main(["run", *args, "--out", str(tmp_path / "r"), "--quiet"])
     err = capsys.readouterr().err.strip()
@@ -31,6 +32,7 @@ def test_bad_values_are_refused(args, parameter, allowed, capsys, tmp_path):
     assert not (tmp_path / "r" / "summary.json").exists()  # no work started
 
 
+@pytest.mark.unit
 def test_non_numbers_are_refused(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["run", "--theta", "abc"])
@@ -38,6 +40,7 @@ def test_non_numbers_are_refused(capsys):
     assert "theta must be a number" in capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_unwritable_output_is_refused(capsys, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
@@ -47,6 +50,7 @@ def test_unwritable_output_is_refused(capsys, tmp_path):
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+@pytest.mark.unit
 def test_read_only_folder_is_refused(capsys, tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -65,6 +69,7 @@ def test_toml_config_and_flags(tmp_path, capsys):
     assert "regime =" in capsys.readouterr().out
 
 
+@pytest.mark.unit
 def test_toml_errors(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("theta = 120\n")
@@ -77,6 +82,7 @@ def test_toml_errors(tmp_path, capsys):
     assert main(["run", str(tmp_path / "missing.toml"), "--quiet"]) == 2
 
 
+@pytest.mark.unit
 def test_parameters_page_is_in_sync():
     from pathlib import Path
 
@@ -127,6 +133,7 @@ def test_blow_up_exits_1_with_a_diagnostic(tmp_path, capsys):
     assert summary["status"] == "failed"
 
 
+@pytest.mark.unit
 def test_speeds_must_stay_below_vmax(capsys, tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("vmax = 0.3\n")

@@ -61,6 +61,7 @@ def test_progress_bar_on(text, tmp_path, capsys):
     assert "kernels" in err
 
 
+@pytest.mark.unit
 def test_rate_and_eta_count_from_the_kernels_being_ready():
     import io
 
@@ -186,6 +187,7 @@ def test_an_interrupted_run_folder_offers_resume(tmp_path, capsys):
     assert f"tiltdem run --resume {out}" in err and "(interrupted)" in err
 
 
+@pytest.mark.unit
 def test_force_never_clears_a_folder_that_is_not_a_run(tmp_path, capsys):
     other = tmp_path / "data"
     other.mkdir()
@@ -195,6 +197,7 @@ def test_force_never_clears_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert (other / "thesis.tex").exists()
 
 
+@pytest.mark.unit
 def test_default_names_tell_every_config_apart():
     base = RunConfig()
     assert base.run_name() == "s1-theta20-mu0.7-seed1"
@@ -210,16 +213,19 @@ def test_default_names_tell_every_config_apart():
 
 
 # ---------------------------------------------------------------- 3, 11: TOML files and messages
+@pytest.mark.unit
 def test_toml_top_level_and_run_table_are_merged(tmp_path):
     cfg = RunConfig.from_toml(_toml(tmp_path, "theta = 22\n[run]\nmu = 0.5\n"))
     assert cfg.theta == 22 and cfg.mu == 0.5
 
 
+@pytest.mark.unit
 def test_toml_key_in_both_places_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="theta: given both at top level and under"):
         RunConfig.from_toml(_toml(tmp_path, "theta = 22\n[run]\ntheta = 25\n"))
 
 
+@pytest.mark.unit
 def test_a_sweep_file_given_to_run_says_so(tmp_path, capsys):
     sweep = _toml(tmp_path, '[sweep]\nname = "x"\nseeds = [1]\n[grid]\ntheta = [10, 20]\n', "s.toml")
     assert main(["run", sweep, "--quiet"]) == 2
@@ -227,6 +233,7 @@ def test_a_sweep_file_given_to_run_says_so(tmp_path, capsys):
     assert "is a sweep file" in err and f"tiltdem sweep {sweep}" in err
 
 
+@pytest.mark.unit
 def test_unknown_table_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"unknown table\(s\) \[params\]"):
         RunConfig.from_toml(_toml(tmp_path, "[params]\ntheta = 22\n"))
@@ -236,6 +243,7 @@ def test_unknown_table_is_refused(tmp_path):
     (lambda p: p / "missing", "resume: no folder"),
     (lambda p: (p / "empty").mkdir() or p / "empty", "is not a run folder"),
 ])
+@pytest.mark.unit
 def test_resume_says_what_is_wrong(make, message, tmp_path, capsys):
     assert main(["run", "--resume", str(make(tmp_path))]) == 2
     assert message in capsys.readouterr().err
@@ -248,6 +256,7 @@ def test_resume_without_checkpoint_says_so(tmp_path, capsys):
     assert "has no checkpoint: the run stopped before its first one" in capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_help_shows_defaults_units_and_whole_ranges(capsys):
     with pytest.raises(SystemExit):
         main(["run", "--help"])
@@ -285,6 +294,7 @@ def test_an_avalanche_is_decided_and_its_migration_reported(tmp_path):
     assert s["n_at_r_m"] == s["n_c"] and s["N_out_at_r_m"] > 0
 
 
+@pytest.mark.unit
 def test_the_report_shows_a_large_slide_without_avalanche():
     s = {"regime": "none", "stopped_by": "empty", "n_c": None, "n_s": None, "z0": 4.7, "z_c": None, "r_m": 0.696,
          "n_at_r_m": 12, "N_out_at_r_m": 55, "n_extractions": 24, "sim_time": 80.0, "wall_time": 9.0}
@@ -383,6 +393,7 @@ def test_an_order_id_that_left_is_an_error_naming_the_extraction_or_skipped(tmp_
     ("# none\n", "holds no sphere id"), ("n,t,extracted_id\n0,0,-1\n", "records no extraction"),
     ("n,t,extracted_id\n0,0,-1\n1,3,\n", "line 3: extracted_id '' is not a sphere id"),
     ("n,t,extracted_id\n0,0,-1\n1,3\n", "line 3: extracted_id '' is not a sphere id")])
+@pytest.mark.unit
 def test_bad_order_files_are_refused(text, message, tmp_path, capsys):
     order = tmp_path / "order.txt"
     order.write_text(text)
@@ -391,6 +402,7 @@ def test_bad_order_files_are_refused(text, message, tmp_path, capsys):
     assert err.startswith("tiltdem: error: extraction_order:") and message in err
 
 
+@pytest.mark.unit
 def test_phases_count_undecided_runs_apart():
     import pandas as pd
 
@@ -405,6 +417,7 @@ def test_phases_count_undecided_runs_apart():
     assert t.loc[20, "regime"] == "none" and t.loc[20, "frac_none"] == pytest.approx(2 / 3)
 
 
+@pytest.mark.unit
 def test_every_command_and_argument_is_described():
     """`tiltdem COMMAND --help` explains itself: a description per command, a help line per argument."""
     import argparse
@@ -423,6 +436,7 @@ def test_every_command_and_argument_is_described():
     assert not missing, "\n".join(missing)
 
 
+@pytest.mark.unit
 def test_an_empty_order_is_refused():
     with pytest.raises(ConfigError, match="extraction_order: extraction_order is empty"):
         RunConfig.build(extraction_order=())
@@ -438,6 +452,7 @@ def test_resume_is_offered_only_where_it_works(tmp_path, capsys):
 
 @pytest.mark.parametrize("line,name", [("vmax = inf", "vmax"), ("trace_interval = inf", "trace_interval"),
                                        ("theta = nan", "theta")])
+@pytest.mark.unit
 def test_toml_infinities_are_refused(line, name, tmp_path, capsys):
     """TOML writes inf and nan; `vmax = inf` would switch the blow-up check off without a word."""
     assert main(["run", _toml(tmp_path, line + "\n"), "--out", str(tmp_path / "r"), "--quiet"]) == 2

@@ -15,6 +15,8 @@ from conftest import MASS, RADIUS
 from tiltdem import ContactLaw, Scene
 from tiltdem.contact.law import viscoelastic_force
 
+pytestmark = pytest.mark.unit
+
 D = 2 * RADIUS
 
 

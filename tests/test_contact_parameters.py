@@ -14,6 +14,8 @@ from tiltdem.contact.parameters import (
     restitution_classic,
 )
 
+pytestmark = pytest.mark.unit
+
 
 def test_spec_values(law):
     # experiment.md quotes 4 significant digits: cn = 0.9356 / 1.3231, ct = 0.3264 / 0.4616 N s/m

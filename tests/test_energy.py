@@ -69,6 +69,7 @@ def test_balance_closes_over_a_protocol_run(tmp_path, variant):
         assert list(run.table.columns[-len(EN.COLUMNS):]) == list(EN.COLUMNS)
 
 
+@pytest.mark.unit
 def test_head_on_collision_dissipates_one_minus_e_squared(law):
     """Two spheres meet head-on at 1 m/s: the normal dashpot takes (1 - e^2) of the relative kinetic
     energy, with e the restitution they come apart with; nothing else dissipates."""
@@ -90,6 +91,7 @@ def test_head_on_collision_dissipates_one_minus_e_squared(law):
     assert relative_residual(terms) < RESIDUAL_TOL
 
 
+@pytest.mark.unit
 def test_sliding_on_the_floor_is_coulomb_loss(law):
     """A sphere thrown flat on the floor slides, then rolls at 5/7 of its speed: it loses 2/7 of its
     kinetic energy, nearly all of it to Coulomb sliding (the tangential dashpot only acts once the
@@ -110,6 +112,7 @@ def test_sliding_on_the_floor_is_coulomb_loss(law):
     assert relative_residual(terms) < RESIDUAL_TOL
 
 
+@pytest.mark.unit
 def test_shaken_floor_work_matches_the_losses(law):
     """A sphere resting on a floor that shakes sideways at 1 m/s (it slides): the floor's work goes
     into sliding and the dashpots, to the springs' discretisation error only."""
@@ -215,6 +218,7 @@ def test_without_energy_balance_the_columns_are_empty_and_the_trace_has_three(tm
         assert run.table["E_residual"].isna().all()
 
 
+@pytest.mark.unit
 def test_imposed_velocity_and_removal_from_python_are_booked(law):
     """Energy changed from Python (a velocity imposed, a sphere removed) goes to W_extraction and
     E_removed: the balance still closes."""
@@ -231,6 +235,7 @@ def test_imposed_velocity_and_removal_from_python_are_booked(law):
     assert relative_residual(terms) < RESIDUAL_TOL
 
 
+@pytest.mark.unit
 def test_elastic_energy_of_a_sphere_at_rest_in_a_corner():
     """An independent check of the elastic state functions (which the residual cannot see, being
     balanced by E_integrator): a sphere at rest on the floor against a tall plate (a face contact),

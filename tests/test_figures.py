@@ -152,6 +152,7 @@ def _png_ok(path) -> None:
     assert img[..., :3].std() > 0.05
 
 
+@pytest.mark.unit
 def test_the_checks_catch_overlaps_and_blank_panels():
     from tiltdem.figures.style import figure
 
@@ -357,6 +358,7 @@ def catalogs(tmp_path_factory):
 @pytest.mark.parametrize("command, which", [("fig2", ["phases"]), ("fig2", ["mu"]), ("fig2", ["phases", "mu"]),
                                             ("fig6", ["phases"]), ("fig7", ["mu"]), ("fig8", ["h"]),
                                             ("fig9", ["kn"])])
+@pytest.mark.unit
 def test_catalog_figures_are_readable(catalogs, command, which, tmp_path, drawn):
     out = tmp_path / f"{command}.png"
     assert main([command, *[str(catalogs[w]) for w in which], "--out", str(out)]) == 0
@@ -364,6 +366,7 @@ def test_catalog_figures_are_readable(catalogs, command, which, tmp_path, drawn)
     assert_readable(drawn[0])
 
 
+@pytest.mark.unit
 def test_fig2_draws_the_panels_the_catalog_supports(catalogs, tmp_path, drawn, capsys):
     def titles(which):
         main(["fig2", *[str(catalogs[w]) for w in which], "--out", str(tmp_path / "f.png")])
@@ -377,6 +380,7 @@ def test_fig2_draws_the_panels_the_catalog_supports(catalogs, tmp_path, drawn, c
     assert "--mu" in err and "--width" in err
 
 
+@pytest.mark.unit
 def test_undecided_runs_have_their_own_marker_only_when_present(catalogs, tmp_path, drawn):
     def legend_b(which):
         main(["fig2", str(catalogs[which]), "--out", str(tmp_path / "f.png")])
@@ -393,6 +397,7 @@ def test_undecided_runs_have_their_own_marker_only_when_present(catalogs, tmp_pa
     assert note == "left out: 4 no avalanche, 2 undecided, 4 instant"
 
 
+@pytest.mark.unit
 def test_fig7_sets_the_theta_of_one_mu_apart(catalogs, tmp_path, drawn):
     main(["fig7", str(catalogs["mu"]), "--out", str(tmp_path / "f.png")])
     for ax in drawn[0].axes[:2]:
@@ -416,6 +421,7 @@ def test_single_run_figures_go_to_the_run_folder(avalanche_run, still_run, tmp_p
     assert (tmp_path / "elsewhere" / "f1.png").exists()
 
 
+@pytest.mark.unit
 def test_catalog_figures_go_to_the_sweep_folder(catalogs, tmp_path):
     folder = tmp_path / "sweep"
     shutil.copytree(catalogs["mu"], folder)
@@ -436,6 +442,7 @@ def _subparsers():
 
 
 @pytest.mark.parametrize("command", [*SINGLE_RUN, "fig5", "movie", *CATALOG])
+@pytest.mark.unit
 def test_figure_help_is_complete_and_true(command, capsys):
     p = _subparsers()[command]
     assert p.description and len(p.description) > 20
@@ -451,6 +458,7 @@ def test_figure_help_is_complete_and_true(command, capsys):
     assert f"{where}/{name}" in text
 
 
+@pytest.mark.unit
 def test_tiltdem_leaves_the_matplotlib_backend_alone(tmp_path):
     """Importing the figure code and drawing a figure choose no backend (it set Agg at import, which
     broke a notebook's inline plots): the figures are Figure objects on their own Agg canvas."""

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import MASS, RADIUS
+from conftest import MASS, RADIUS, needs_jit
 
 from tiltdem import Scene
 from tiltdem.config import RunConfig
@@ -19,11 +19,13 @@ D = 2 * RADIUS
 
 
 @pytest.mark.parametrize("scale,n0", [(1, 90), (2, 372), (3, 846), (4, 1512), (5, 2370)])
+@pytest.mark.unit
 def test_sphere_counts(scale, n0):
     assert n_spheres(scale) == n0
     assert hexagonal_lattice(scale, D).shape == (n0, 3)
 
 
+@pytest.mark.unit
 def test_fence_touches_the_lattice():
     lat = hexagonal_lattice(2, D)
     fence = fence_for(lat, 2, D, 0.17 * D, 0.1 * D)
@@ -36,6 +38,7 @@ def test_fence_touches_the_lattice():
     assert fence.inside(lat).all()
 
 
+@pytest.mark.unit
 def test_perfect_hexagonal_patch_has_z6_in_the_bulk(law):
     # squeeze the lattice by 1e-9 d so that every neighbour pair overlaps (delta > 0 counts)
     lat = hexagonal_lattice(2, D, gap=-1e-9 * D)
@@ -62,6 +65,7 @@ def loaded_contact(law, skin):
     return sc
 
 
+@pytest.mark.unit
 def test_tangential_history_survives_rebuild(law):
     a, b = loaded_contact(law, 0.2 * RADIUS), loaded_contact(law, 0.2 * RADIUS)
     a.run(steps=200)
@@ -93,6 +97,7 @@ def test_trajectory_independent_of_rebuild_schedule():
     np.testing.assert_array_equal(small.omega, large.omega)
 
 
+@pytest.mark.unit
 def test_pair_list_grows_when_full(law):
     # a dense random cluster overflows the initial capacity: the scene grows it and goes on
     rng = np.random.default_rng(0)
@@ -106,6 +111,7 @@ def test_pair_list_grows_when_full(law):
     assert n_pairs == expected
 
 
+@pytest.mark.unit
 def test_removed_spheres_leave_the_lists(law):
     sc = Scene(dt=1e-5, gravity=(0, 0, 0), contact=law)
     sc.add_spheres([[0, 0, 0], [D - 1e-6, 0, 0], [2 * D - 2e-6, 0, 0]], radius=RADIUS, mass=MASS)
@@ -118,6 +124,7 @@ def test_removed_spheres_leave_the_lists(law):
     assert math.isfinite(sc.kinetic_energy())
 
 
+@pytest.mark.unit
 def test_deep_penetration_pushes_out_through_the_nearest_face(law):
     sc = Scene(dt=1e-6, gravity=(0, 0, 0), contact=law)
     sc.add_spheres([[0.0, 0.0, 0.0095]], radius=RADIUS, mass=MASS)  # centre inside, near the top face
@@ -129,6 +136,8 @@ def test_deep_penetration_pushes_out_through_the_nearest_face(law):
     np.testing.assert_array_equal(c.normal[0], [0.0, 0.0, 1.0])
 
 
+@pytest.mark.unit
+@needs_jit("uncompiled, prange runs as range and the threaded build is the serial code (17 s in Python)")
 def test_threaded_step_gives_the_same_bits_as_the_serial_one():
     """The threaded passes (engine.passes) sum every sphere's forces in the serial loop's order with
     the same operations: the serial step and the threaded one on 1 and 2 threads must agree bit for
@@ -152,6 +161,7 @@ def test_threaded_step_gives_the_same_bits_as_the_serial_one():
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.unit
 def test_threaded_step_names_the_same_unstable_sphere():
     """The first unstable sphere is a min-reduction over the threads: the same sphere as serially."""
     from tiltdem.errors import NumericalInstability
@@ -166,6 +176,7 @@ def test_threaded_step_names_the_same_unstable_sphere():
         assert (err.value.sphere, err.value.step) == (40, 1)
 
 
+@pytest.mark.unit
 def test_state_leaves_out_the_scratch_and_resizes_it_on_load():
     """Checkpoints hold the scene, not the passes' scratch (rebuilt by the loop); a loaded state with
     a larger pair capacity gets scratch of that capacity and continues bit for bit, threaded too (a
@@ -199,6 +210,7 @@ def test_state_leaves_out_the_scratch_and_resizes_it_on_load():
     np.testing.assert_array_equal(a.pairs.shear, b.pairs.shear)
 
 
+@pytest.mark.unit
 def test_contacts_after_a_removal_keep_the_last_steps_forces(law):
     """A removal flags a rebuild; Scene.contacts rebuilds the lists for the current positions, and
     must still report the forces of the last step (they were zeroed by the rebuild until the next
@@ -216,6 +228,7 @@ def test_contacts_after_a_removal_keep_the_last_steps_forces(law):
     assert after.fn[0] == before.fn[0] and (after.ft[0] == before.ft[0]).all()
 
 
+@pytest.mark.unit
 def test_a_pair_list_overflow_keeps_the_callbacks_on_their_grid(law):
     """A 5 x 5 grid of spheres 1.5 d apart contracts onto itself; the pair list, allocated for 16
     pairs, overflows part way through a chunk. Scene.run grows it and finishes that chunk, so the
@@ -238,6 +251,7 @@ def test_a_pair_list_overflow_keeps_the_callbacks_on_their_grid(law):
     assert seen == list(range(100, 6001, 100))
 
 
+@pytest.mark.unit
 def test_scene_trace_every_records_without_enable_trace(law):
     """Scene(trace_every=k) records a trace row every k steps (it recorded nothing unless
     enable_trace was called too): time, kinetic energy (conserved in free flight), active count."""

@@ -10,6 +10,8 @@ import pytest
 from tiltdem import model as M
 from tiltdem.cli import main
 
+pytestmark = pytest.mark.unit
+
 
 def test_n_c_for_the_paper_system():
     # paper: n_c = 84.9 for N0 = 846, z0 = 5.22, zc = 4.27; it quotes one decimal, so 0.05

@@ -41,6 +41,7 @@ def still(tmp_path_factory):
 
 
 # ---------------------------------------------------------------------- the sliding flag
+@pytest.mark.unit
 def test_sliding_flag_while_a_sphere_slides_then_rolls(law):
     """A sphere launched at v0 without spin slides on the floor (|f_t| = mu f_n) until it rolls,
     after t = 2 v0 / (7 mu g) (a solid sphere), and then sticks."""
@@ -128,6 +129,7 @@ def _flat(values: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("binary", [True, False])
+@pytest.mark.unit
 def test_vtu_round_trip_through_meshio(tmp_path, binary):
     """write_vtu keeps double precision unless asked (float32 is export_run's default, tested below)."""
     rng = np.random.default_rng(3)
@@ -152,6 +154,7 @@ def test_vtu_round_trip_through_meshio(tmp_path, binary):
     assert float(m.field_data["t"].ravel()[0]) == 1.25
 
 
+@pytest.mark.unit
 def test_vtk_zlib_header_layout(tmp_path):
     """Decode an array by hand, as VTK does: base64 of the UInt64 header [blocks, block size, last
     partial size, compressed sizes], then base64 of the blocks; one exact block has partial size 0."""

@@ -99,6 +99,7 @@ def test_instant_avalanche_at_steep_tilt(tmp_path):
         assert h5["snapshots/n_00000"].attrs["reason"] == "avalanche"
 
 
+@pytest.mark.unit
 def test_classify_rules():
     # the worked example of experiment.md: z(68) = 4.297, r(69) = 0.50, r(70) = 1.0
     n = list(range(71))

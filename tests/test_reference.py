@@ -18,6 +18,8 @@ from tiltdem.engine import state as S
 from tiltdem.engine.forces import pair_forces
 from tiltdem.engine.state import Params
 
+pytestmark = pytest.mark.unit
+
 
 def random_config(rng, n=7):
     D = 2 * RADIUS

@@ -159,6 +159,7 @@ def test_adaptive_interval(tmp_path):
     assert result.summary["sim_time"] < 1.3 + 0.5 * 3.0 * result.summary["n_extractions"]
 
 
+@pytest.mark.unit
 def test_adaptive_needs_room_under_its_cap():
     with pytest.raises(ConfigError, match="rest_min_time"):
         RunConfig.build(adaptive_interval=True, interval=0.6, rest_min_time=0.5, rest_window=0.3)

@@ -10,6 +10,7 @@ import typing
 
 import annotated_types as at
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -28,6 +29,7 @@ WILD = st.one_of(ANY_NUMBER, st.text(max_size=5), st.booleans(), st.none(), st.l
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(st.sampled_from(sorted(FIELDS) + ["not_a_field"]), WILD, max_size=4))
+@pytest.mark.unit
 def test_every_config_is_accepted_or_refused_by_name(values):
     try:
         cfg = RunConfig.build(**values)

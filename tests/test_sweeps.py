@@ -53,6 +53,7 @@ def table(folder: Path):
 
 
 # ---------------------------------------------------------------------- sweep files (no cluster)
+@pytest.mark.unit
 def test_sweep_file_expands_grid_points_and_seeds(tmp_path):
     sw = parse_sweep({"sweep": {"name": "x", "seeds": [1, 2]}, "base": {"scale": 1, "mu": 0.5},
                       "grid": {"theta": [20, 25], "fence_height": [0.17, 0.2]},
@@ -77,12 +78,14 @@ def test_sweep_file_expands_grid_points_and_seeds(tmp_path):
     ({"points": [{"kn": 1e4, "dt": 1e-3}]}, "dt"),
     ({"grid": {"theta": [20]}, "points": [{"theta": 30}]}, "theta"),
 ])
+@pytest.mark.unit
 def test_bad_sweep_files_name_the_parameter(data, parameter, tmp_path):
     with pytest.raises(ConfigError) as exc:
         parse_sweep(data, out=tmp_path)
     assert exc.value.parameter == parameter
 
 
+@pytest.mark.unit
 def test_cli_refuses_a_bad_sweep_before_any_work(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\nname = "bad"\n[grid]\ntheta = [20, 95]\n')
@@ -97,6 +100,7 @@ def test_cli_refuses_a_bad_sweep_before_any_work(tmp_path, capsys):
     assert "6 runs" in capsys.readouterr().out and not (tmp_path / "dry").exists()
 
 
+@pytest.mark.unit
 def test_run_keys_survive_new_parameters_but_not_changed_defaults():
     cfg = RunConfig.build(theta=25.0, seed=3)
     full = cfg.model_dump(mode="json")
@@ -361,6 +365,7 @@ def test_phases_figures_and_catalog_commands(reference, tmp_path, capsys):
     assert main(["fig2", str(tmp_path / "nowhere")]) == 2
 
 
+@pytest.mark.unit
 def test_load_sweep_reads_the_shipped_files():
     shipped = sorted((Path(__file__).parent.parent / "sweeps").glob("*.toml"))
     assert shipped
@@ -396,6 +401,7 @@ def test_a_lost_worker_loses_nothing(reference, client, tmp_path):
     assert table(folder).equals(table(reference["folder"]))
 
 
+@pytest.mark.unit
 def test_an_older_catalog_gets_the_new_columns(tmp_path):
     """A catalog written before stopped_by (and the largest migration) existed opens with them added."""
     Catalog(tmp_path).close()
@@ -408,6 +414,7 @@ def test_an_older_catalog_gets_the_new_columns(tmp_path):
     assert {"stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time"} <= columns
 
 
+@pytest.mark.unit
 def test_the_estimate_knows_the_adaptive_interval():
     """The dry-run estimate of an adaptive run: its simulated time, estimate * rate / N0 * dt, against
     the measured runs of docs/performance.md (90 spheres: 10.5 s; 846 spheres: 35 s, both seed 1 at

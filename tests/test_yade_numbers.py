@@ -29,6 +29,7 @@ REFERENCE = json.loads((Path(__file__).parent / "yade" / "reference.json").read_
 
 
 @pytest.mark.parametrize("case", REFERENCE["cases"], ids=lambda c: f"kn{c['contact']['kn']:g}")
+@pytest.mark.unit
 def test_head_on_restitution_as_yade(case):
     # golden numbers made by tests/yade/make_reference.py with YADE itself (see its provenance)
     c = case["contact"]
@@ -47,6 +48,7 @@ def test_head_on_restitution_as_yade(case):
     assert sc.velocities[0, 2] == pytest.approx(case["e_sphere_wall"], abs=tol)
 
 
+@pytest.mark.unit
 def test_drop_on_wall_and_rest_as_yade():
     # contact-law.md: a drop from 5 cm onto a Wall with gravity: first bounce e = 0.7863; at rest
     # delta = m g / Kn = 2.8714e-6 m
@@ -68,6 +70,7 @@ def test_drop_on_wall_and_rest_as_yade():
     assert RADIUS - sc.positions[0, 2] == pytest.approx(2.8714e-6, rel=1e-4)
 
 
+@pytest.mark.unit
 def test_slide_to_roll_as_yade():
     # contact-law.md: sliding on a Wall, Ft/N = 0.700, final v = 0.14285 for v0 = 0.2 m/s
     law = yade_explicit()
