@@ -128,7 +128,7 @@ def test_the_check_sees_an_upward_import():
 def test_importing_every_module_has_no_side_effects():
     """Importing the whole package leaves Numba's configuration alone and does not touch the kernel
     caches: that is ``numerics.prepare_kernels``'s job, called before the first kernel runs."""
-    names = [module_name(p) for p in MODULES if module_name(p) != "tiltdem.__main__"]
+    names = [module_name(p) for p in MODULES if p.stem != "__main__"]  # a __main__ runs the CLI
     code = ("import numba, importlib\n"
             "before = list(numba.config.THREADING_LAYER_PRIORITY)\n"
             f"for name in {names!r}:\n"

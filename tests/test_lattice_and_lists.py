@@ -270,6 +270,7 @@ def test_scene_trace_every_records_without_enable_trace(law):
 @pytest.mark.parametrize("bad, name", [(dict(dt=-1.0), "dt"), (dict(dt=float("nan")), "dt"), (dict(cundall=1.0), "cundall"),
                                        (dict(gravity=(0.0, 9.8)), "gravity"), (dict(vmax=0.0), "vmax"),
                                        (dict(threads=0), "threads"), (dict(skin=-0.1), "skin")])
+@pytest.mark.unit
 def test_scene_refuses_bad_arguments_by_name(law, bad, name):
     """Scene is the checked public wrapper of the kernels: a bad argument is refused with its name
     (Scene(dt=-1) ran before, and blew up or stood still)."""
@@ -282,6 +283,7 @@ def test_scene_refuses_bad_arguments_by_name(law, bad, name):
     assert sc.dt == 1e-5
 
 
+@pytest.mark.unit
 def test_scene_refuses_a_bad_container_motion(law):
     sc = Scene(dt=1e-5, gravity=(0.0, 0.0, -9.8), contact=law)
     with pytest.raises(ValueError, match="^period = "):

@@ -150,6 +150,7 @@ def test_resume_refuses_a_finished_run_in_one_line(tmp_path):
         assert refused.value.parameter == "resume" and "\n" not in str(refused.value)
 
 
+@pytest.mark.unit
 def test_periodic_trigger():
     assert [n for n in range(10) if Periodic(3)(n)] == [0, 3, 6, 9]
     assert not any(Periodic(0)(n) for n in range(10))
