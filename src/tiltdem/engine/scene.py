@@ -24,6 +24,7 @@ import numpy as np
 
 from ..contact.parameters import ContactLaw
 from ..errors import NumericalInstability
+from ..numerics import prepare_kernels
 from . import energy as EN
 from . import loop as L
 from . import state as S
@@ -79,6 +80,7 @@ class Scene:
     def __init__(self, dt: float, gravity: Sequence[float], contact: ContactLaw, skin: float | None = None,
                  cundall: float = 0.0, vmax: float = 100.0, trace_every: int = 0, threads: int = 1,
                  threaded_passes: bool | None = None, energy_balance: bool = False):
+        prepare_kernels()  # before any kernel runs: fresh kernel caches, the threading layer (numerics)
         gravity_a = np.asarray(gravity, dtype=np.float64).reshape(-1).copy()
         _check(math.isfinite(float(dt)) and float(dt) > 0.0, "dt", dt, "must be a finite time step > 0 s")
         _check(gravity_a.shape == (3,) and bool(np.isfinite(gravity_a).all()), "gravity", gravity,
