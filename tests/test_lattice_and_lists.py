@@ -141,7 +141,8 @@ def test_deep_penetration_pushes_out_through_the_nearest_face(law):
 def test_threaded_step_gives_the_same_bits_as_the_serial_one():
     """The threaded passes (engine.passes) sum every sphere's forces in the serial loop's order with
     the same operations: the serial step and the threaded one on 1 and 2 threads must agree bit for
-    bit, through rebuilds, a removal and the sliding that follows it, springs and all."""
+    bit, through rebuilds, a removal from Python, an extraction (removed by the sphere pass itself:
+    a threaded pass once lost that write) and the sliding that follows, springs and all."""
     from tiltdem.protocol.experiment import build_scene
 
     cfg = RunConfig.build(scale=1, theta=30.0)
@@ -151,8 +152,11 @@ def test_threaded_step_gives_the_same_bits_as_the_serial_one():
         scene.set_threads(threads, threaded_passes=split)
         scene.run(steps=1000)
         scene.remove([5])
+        scene.impose_velocity([40], (0.0, 0.0, 0.5), remove_above=1.2 * RADIUS)  # an extraction (gone in 200 steps)
         scene.run(steps=500)
+        assert scene.removed_reason[40] == L.EXTRACTED and scene.removed_step[40] > 1000  # the pass removed it
         runs[name] = (scene.pos.copy(), scene.vel.copy(), scene.omega.copy(), scene.force.copy(),
+                      scene.active.copy(), scene.removed_step.copy(), scene.removed_reason.copy(),
                       scene.pairs.shear[: scene.n_pairs].copy(), scene.walls.floor_shear.copy(),
                       scene.walls.plate_shear.copy())
         assert scene.kinetic_energy() > 1e-6  # still moving: a real test of the dynamics

@@ -173,7 +173,8 @@ sphere_energy_serial, sphere_energy_threaded = serial_and_threaded(_sphere_energ
 def _pair_energy(n_pairs, pairs, radius, book, kn, dt):
     """Every pair's step terms into ``book.e_pair[k, EP_W_EL_N:]`` from the forces of the step and
     the mid-step velocities ``book.vbar`` (v (3), w (3) per sphere); zeros for a pair not in contact."""
-    pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft = pairs
+    pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
+    pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
     vbar, e_pair = book.vbar, book.e_pair
     for k in prange(n_pairs):
         delta = e_pair[k, EP_DELTA]

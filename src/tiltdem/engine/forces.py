@@ -85,7 +85,8 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None):
     """
     pos, vel, omega, radius, force, torque = (spheres.pos, spheres.vel, spheres.omega, spheres.radius, spheres.force,
                                               spheres.torque)
-    pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft = pairs
+    pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
+    pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]

@@ -84,7 +84,8 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None):
     into a slot of each of its spheres (``scratch.slot``, ``scratch.contrib``). ``e_pair``: as in
     ``forces.pair_forces``."""
     pos, vel, omega, radius = spheres.pos, spheres.vel, spheres.omega, spheres.radius
-    pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft = pairs
+    pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
+    pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
     slot, contrib = scratch.slot, scratch.contrib
     kn = coef[0, KN]
     kt = coef[0, KT]
@@ -168,11 +169,14 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
     advanced (ES_SEEN) and its v(n-1/2), w(n-1/2) in ``vbar``. Only stores of values the step has
     anyway: no new use of any product the forces use, so the same fused multiply-adds and the same
     bits as without (tested). Without it the pass compiles to the code it had before."""
-    (pos, vel, omega, radius, mass, inertia, active, imposed, remove_above, removed_step, removed_reason, force,
-     torque, pos_at_build) = spheres
-    (_, floor_shear, floor_fn, floor_ft, box_lo, box_hi, _, _, plate_shear, plate_normal, plate_fn, plate_ft, _,
-     cand_p) = walls
-    floor_z = walls.floor_z[0]
+    pos, vel, omega, radius, mass, inertia = (spheres.pos, spheres.vel, spheres.omega, spheres.radius, spheres.mass,
+                                              spheres.inertia)
+    active, imposed, remove_above = spheres.active, spheres.imposed, spheres.remove_above
+    removed_step, removed_reason = spheres.removed_step, spheres.removed_reason
+    force, torque, pos_at_build = spheres.force, spheres.torque, spheres.pos_at_build
+    floor_z, floor_shear, floor_fn, floor_ft = walls.floor_z[0], walls.floor_shear, walls.floor_fn, walls.floor_ft
+    box_lo, box_hi, cand_p = walls.box_lo, walls.box_hi, walls.cand_p
+    plate_shear, plate_normal, plate_fn, plate_ft = walls.plate_shear, walls.plate_normal, walls.plate_fn, walls.plate_ft
     adj_start, contrib, cand_start = scratch.adj_start, scratch.contrib, scratch.cand_start
     coef, gravity, dt, cundall, has_floor = params.coef, params.gravity, params.dt, params.cundall, params.has_floor
     kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
