@@ -92,6 +92,21 @@ def test_parameters_page_is_in_sync():
     assert parameters_markdown() in page.read_text(), "regenerate docs/parameters.md"
 
 
+def test_run_help_groups_the_flags_by_section(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    heads = [text.index(f"[{s}]: ") for s in ("physics", "protocol", "numerics", "output")]
+    assert heads == sorted(heads)
+    flags = {"--theta": 0, "--kn": 0, "--seed": 1, "--interval": 1, "--extraction-order": 1, "--dt": 2, "--threads": 3,
+             "--energy-balance": 3}
+    for flag, k in flags.items():
+        at = text.index(f"  {flag} ")
+        assert heads[k] < at and (k == 3 or at < heads[k + 1]), flag
+    assert "does not change the results" in text[text.index("  --threads "):]
+
+
 def test_ctrl_c_keeps_what_was_done(tmp_path):
     import signal
     import subprocess

@@ -2,7 +2,11 @@
 
 Every field has a unit, an allowed range and a default; the defaults are the paper's values where
 the paper speaks and the project's documented choices where it is silent (docs/physics.md).
-Load from TOML with ``RunConfig.from_toml(path)``; lengths of the box are in sphere diameters d.
+Every length is in sphere diameters d, except ``diameter`` itself [m].
+The fields are flat (``RunConfig.build(theta=...)``), but each belongs to one section of
+``SECTIONS`` and says whether it changes the results (``section_of``, ``changes_results``; both
+stored in the field's ``json_schema_extra``): only the fields that change the results enter the
+run's identity, ``RunConfig.config_hash()``. Load from TOML with ``RunConfig.from_toml(path)``.
 """
 
 from __future__ import annotations
@@ -20,86 +24,150 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from .contact.parameters import ContactLaw
 from .errors import ConfigError
 
+# The sections of the config: TOML table, and what it holds (docs/parameters.md, `tiltdem run --help`)
+SECTIONS = {
+    "physics": "the system and its contact law",
+    "protocol": "the stages, the extractions and the measurements",
+    "numerics": "time integration and neighbour lists",
+    "output": "execution and output (how the run is computed and what it stores)",
+}
+
+
+def _in(section: str, changes_results: bool = True) -> dict[str, Any]:
+    """A field's ``json_schema_extra``: its section of SECTIONS, and whether it changes the results
+    (False only where a run gives the same trajectory and table, bit for bit, whatever its value)."""
+    if section not in SECTIONS:
+        raise ValueError(f"section {section!r} is not one of {', '.join(SECTIONS)}")
+    return {"section": section, "changes_results": changes_results}
+
 
 class RunConfig(BaseModel):
     """One run of the extraction protocol. Units in each field's description."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)  # TOML can write inf and nan
 
-    # --- the system
-    scale: int = Field(1, ge=1, le=50, description="system scale s; N0 = 90, 372, 846, 1512, 2370 for s = 1..5 [-]")
-    theta: float = Field(20.0, gt=0.0, lt=90.0, description="tilt of the plane from the horizontal [deg]")
-    mu: float = Field(0.7, ge=0.0, le=10.0, description="Coulomb friction, sphere-sphere and sphere-wall [-]")
-    fence_height: float = Field(0.17, gt=0.0, le=1.0, description="fence height h in sphere diameters [d]")
-    fence_thickness: float = Field(0.1, gt=0.0, le=10.0, description="fence plate thickness [d]")
-    fence_gap: float = Field(0.0, ge=0.0, le=1.0, description="extra clearance between lattice and fence [d]")
-    lattice_gap: float = Field(0.0, ge=0.0, le=0.1, description="initial gap between lattice neighbours [d]")
-    diameter: float = Field(0.04, gt=0.0, le=10.0, description="sphere diameter d [m]")
-    mass: float = Field(2.93e-3, gt=0.0, le=1e3, description="sphere mass m [kg]")
-    gravity: float = Field(9.8, gt=0.0, le=1e3, description="gravitational acceleration g [m/s^2]")
+    # --- physics: the system
+    scale: int = Field(1, ge=1, le=50, description="system scale s; N0 = 90, 372, 846, 1512, 2370 for s = 1..5 [-]",
+                       json_schema_extra=_in("physics"))
+    theta: float = Field(20.0, gt=0.0, lt=90.0, description="tilt of the plane from the horizontal [deg]",
+                         json_schema_extra=_in("physics"))
+    mu: float = Field(0.7, ge=0.0, le=10.0, description="Coulomb friction, sphere-sphere and sphere-wall [-]",
+                      json_schema_extra=_in("physics"))
+    fence_height: float = Field(0.17, gt=0.0, le=1.0, description="fence height h [d]", json_schema_extra=_in("physics"))
+    fence_thickness: float = Field(0.1, gt=0.0, le=10.0, description="fence plate thickness [d]",
+                                   json_schema_extra=_in("physics"))
+    fence_gap: float = Field(0.0, ge=0.0, le=1.0, description="extra clearance between lattice and fence [d]",
+                             json_schema_extra=_in("physics"))
+    lattice_gap: float = Field(0.0, ge=0.0, le=0.1, description="initial gap between lattice neighbours [d]",
+                               json_schema_extra=_in("physics"))
+    diameter: float = Field(0.04, gt=0.0, le=10.0, description="sphere diameter d, the unit of the other lengths [m]",
+                            json_schema_extra=_in("physics"))
+    mass: float = Field(2.93e-3, gt=0.0, le=1e3, description="sphere mass m [kg]", json_schema_extra=_in("physics"))
+    gravity: float = Field(9.8, gt=0.0, le=1e3, description="gravitational acceleration g [m/s^2]",
+                           json_schema_extra=_in("physics"))
 
-    # --- the contact law
-    kn: float = Field(1.0e4, gt=0.0, le=1e9, description="normal stiffness per contact k_n [N/m]")
-    kt_ratio: float = Field(0.5, gt=0.0, le=10.0, description="tangential stiffness k_t / k_n [-]")
-    restitution: float = Field(0.7, ge=1e-6, le=1.0, description="normal restitution e_n [-]")
-    tangential_restitution: float = Field(0.7, ge=1e-6, le=1.0, description="restitution e_t setting c_t [-]")
+    # --- physics: the contact law
+    kn: float = Field(1.0e4, gt=0.0, le=1e9, description="normal stiffness per contact k_n [N/m]",
+                      json_schema_extra=_in("physics"))
+    kt_ratio: float = Field(0.5, gt=0.0, le=10.0, description="tangential stiffness k_t / k_n [-]",
+                            json_schema_extra=_in("physics"))
+    restitution: float = Field(0.7, ge=1e-6, le=1.0, description="normal restitution e_n [-]",
+                               json_schema_extra=_in("physics"))
+    tangential_restitution: float = Field(0.7, ge=1e-6, le=1.0, description="restitution e_t setting c_t [-]",
+                                          json_schema_extra=_in("physics"))
     normal_damping: Literal["clamped_exact", "classic"] = Field(
-        "clamped_exact", description="c_n rule: exact e_n for the clamped law, or the unclamped formula")
+        "clamped_exact", description="c_n rule: exact e_n for the clamped law, or the unclamped formula [-]",
+        json_schema_extra=_in("physics"))
     wall_mass: Literal["rigid", "yade"] = Field(
-        "rigid", description="effective mass of sphere-wall contacts: m (rigid walls) or m/2 (YADE)")
+        "rigid", description="effective mass of sphere-wall contacts: m (rigid walls) or m/2 (YADE) [-]",
+        json_schema_extra=_in("physics"))
     tangential_damping: Literal["restitution", "none"] = Field(
-        "restitution", description="c_t from e_t with mass (2/7) m_eff, or 0 (YADE's Young route)")
-    cundall_damping: float = Field(0.0, ge=0.0, lt=1.0, description="YADE's global (Cundall) damping lambda [-]")
+        "restitution", description="c_t from e_t with mass (2/7) m_eff, or 0 (YADE's Young route) [-]",
+        json_schema_extra=_in("physics"))
+    cundall_damping: float = Field(0.0, ge=0.0, lt=1.0, description="YADE's global (Cundall) damping lambda [-]",
+                                   json_schema_extra=_in("physics"))
 
-    # --- integration
-    dt: float = Field(4.0e-5, gt=0.0, description="time step [s]; at most 0.2 pi / omega_max")
-    skin: float = Field(0.1, gt=0.0, le=2.0, description="Verlet skin of the neighbour lists [d]")
-    vmax: float = Field(50.0, gt=0.0, description="speed above which the run stops as unstable [m/s]")
-    threads: int = Field(1, ge=1, le=256,
-                         description="Numba threads for the time step (> 1: the threaded passes; the same bits) [-]")
-    energy_balance: bool = Field(False, description="keep the energy balance (table and trace columns; the same "
-                                 "trajectory, about 1.4x the step's time, hence off by default) [-]")
+    # --- numerics
+    dt: float = Field(4.0e-5, gt=0.0, description="time step; at most 0.2 pi / omega_max [s]",
+                      json_schema_extra=_in("numerics"))
+    skin: float = Field(0.1, gt=0.0, le=2.0, description="Verlet skin of the neighbour lists (it changes the last bits: "
+                        "when the lists are rebuilt, the order of the force sums) [d]", json_schema_extra=_in("numerics"))
+    vmax: float = Field(50.0, gt=0.0, description="speed above which the run stops as unstable [m/s]",
+                        json_schema_extra=_in("numerics"))
 
     # --- protocol
-    settle_time: float = Field(1.0, ge=0.0, le=1e4, description="settling under gravity [s]")
-    shake_time: float = Field(2.0, ge=0.0, le=1e4, description="duration of the horizontal shake [s]")
-    shake_velocity: float = Field(0.1, ge=0.0, le=10.0, description="shake velocity amplitude v0 [m/s]")
-    shake_period: float = Field(1.0, gt=0.0, le=1e4, description="shake period T [s]")
-    rest_time: float = Field(1.0, ge=0.0, le=1e4, description="rest after the shake [s]")
-    interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions (the cap when adaptive) [s]")
-    adaptive_interval: bool = Field(False, description="extract as soon as the pile is at rest (rest_* criteria) [-]")
-    rest_min_time: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]")
-    rest_window: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: the rest criteria must hold this long [s]")
-    rest_speed: float = Field(1e-3, gt=0.0, le=10.0, description="adaptive: fastest free sphere slower than this [m/s]")
+    settle_time: float = Field(1.0, ge=0.0, le=1e4, description="settling under gravity [s]",
+                               json_schema_extra=_in("protocol"))
+    shake_time: float = Field(2.0, ge=0.0, le=1e4, description="duration of the horizontal shake [s]",
+                              json_schema_extra=_in("protocol"))
+    shake_velocity: float = Field(0.1, ge=0.0, le=10.0, description="shake velocity amplitude v0 [m/s]",
+                                  json_schema_extra=_in("protocol"))
+    shake_period: float = Field(1.0, gt=0.0, le=1e4, description="shake period T [s]", json_schema_extra=_in("protocol"))
+    rest_time: float = Field(1.0, ge=0.0, le=1e4, description="rest after the shake [s]", json_schema_extra=_in("protocol"))
+    interval: float = Field(3.0, gt=0.0, le=1e4, description="time between extractions (the cap when adaptive) [s]",
+                            json_schema_extra=_in("protocol"))
+    adaptive_interval: bool = Field(False, description="extract as soon as the pile is at rest (rest_* criteria) [-]",
+                                    json_schema_extra=_in("protocol"))
+    rest_min_time: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]",
+                                 json_schema_extra=_in("protocol"))
+    rest_window: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: the rest criteria must hold this long [s]",
+                               json_schema_extra=_in("protocol"))
+    rest_speed: float = Field(1e-3, gt=0.0, le=10.0, description="adaptive: fastest free sphere slower than this [m/s]",
+                              json_schema_extra=_in("protocol"))
     rest_kinetic_energy: float = Field(1e-10, gt=0.0, le=1.0,
-                                       description="adaptive: mean kinetic energy per sphere below this [J]")
-    rest_check_every: float = Field(0.02, gt=0.0, le=1.0, description="adaptive: how often the criteria are checked [s]")
+                                       description="adaptive: mean kinetic energy per sphere below this [J]",
+                                       json_schema_extra=_in("protocol"))
+    rest_check_every: float = Field(0.02, gt=0.0, le=1.0, description="adaptive: how often the criteria are checked "
+                                    "(rounded down to a whole multiple of trace_interval) [s]",
+                                    json_schema_extra=_in("protocol"))
     extraction_speed: float = Field(0.5, gt=0.0, le=100.0,
-                                    description="imposed speed of an extracted sphere, normal to the floor [m/s]")
+                                    description="imposed speed of an extracted sphere, normal to the floor [m/s]",
+                                    json_schema_extra=_in("protocol"))
     max_extractions: int | None = Field(
-        None, ge=0, description="stop after this many extractions (none: until the avalanche or an empty box) [-]")
-    avalanche_threshold: float = Field(0.8, gt=0.0, le=1.0, description="r(n) above which an interval is an avalanche [-]")
-    stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval")
-    contact_threshold: float = Field(0.0, ge=0.0, le=1e-3, description="overlap above which a contact counts in z [m]")
-    seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the extraction order [-]")
+        None, ge=0, description="stop after this many extractions (none: until the avalanche or an empty box) [-]",
+        json_schema_extra=_in("protocol"))
+    avalanche_threshold: float = Field(0.8, gt=0.0, le=1.0, description="r(n) above which an interval is an avalanche [-]",
+                                       json_schema_extra=_in("protocol"))
+    stop_after_avalanche: bool = Field(True, description="stop at the end of the avalanche's interval [-]",
+                                       json_schema_extra=_in("protocol"))
+    contact_threshold: float = Field(0.0, ge=0.0, le=0.025, description="overlap above which a contact counts in z [d]",
+                                     json_schema_extra=_in("protocol"))
+    seed: int = Field(1, ge=0, le=2**63 - 1, description="seed of the extraction order [-]",
+                      json_schema_extra=_in("protocol"))
     extraction_order: tuple[int, ...] | None = Field(
         None, description="sphere ids to extract, in this order, instead of the seeded random pick (ids as in run.h5: "
-                          "the lattice's row-major order from the downhill row); None: random [-]")
+                          "the lattice's row-major order from the downhill row); None: random [-]",
+        json_schema_extra=_in("protocol"))
     extraction_order_missing: Literal["error", "skip"] = Field(
         "error", description="extraction_order: an id that is not inside when its turn comes stops the run with an "
-                             "error naming the extraction, or is skipped [-]")
+                             "error naming the extraction, or is skipped [-]", json_schema_extra=_in("protocol"))
 
-    # --- restarts
-    checkpoint_every: int = Field(5, ge=0, le=10**6, description="write a checkpoint every k extractions (0: never) [-]")
-
-    # --- output
-    snapshot_every: int = Field(1, ge=1, description="store a snapshot every k-th extraction (1: every one, for movies) [-]")
-    snapshots_before_avalanche: int = Field(3, ge=0, le=100, description="snapshots kept before the avalanche [-]")
-    trace_interval: float = Field(0.01, gt=0.0, description="sampling of the kinetic-energy trace [s]")
+    # --- execution and output
+    threads: int = Field(1, ge=1, le=256, description="Numba threads for the time step (> 1: the threaded passes; "
+                         "the same bits) [-]", json_schema_extra=_in("output", changes_results=False))
+    energy_balance: bool = Field(False, description="keep the energy balance: its table and trace columns, results that a "
+                                 "run without it lacks (the same trajectory, about 1.4x the step's time, hence off by "
+                                 "default) [-]",
+                                 json_schema_extra=_in("output"))
+    checkpoint_every: int = Field(5, ge=0, le=10**6, description="write a checkpoint every k extractions (0: never) [-]",
+                                  json_schema_extra=_in("output", changes_results=False))
+    snapshot_every: int = Field(1, ge=1, description="store a snapshot every k-th extraction (1: every one, for movies; "
+                                "what run.h5 keeps, not the results) [-]",
+                                json_schema_extra=_in("output", changes_results=False))
+    snapshots_before_avalanche: int = Field(3, ge=0, le=100, description="snapshots kept before the avalanche (what "
+                                            "run.h5 keeps, not the results) [-]",
+                                            json_schema_extra=_in("output", changes_results=False))
+    trace_interval: float = Field(0.01, gt=0.0, description="sampling of the kinetic-energy trace; also the grid of the "
+                                  "adaptive interval's rest checks, so it changes adaptive runs [s]",
+                                  json_schema_extra=_in("output"))
     frame_interval: float = Field(0.1, gt=0.0, le=10.0,
-                                  description="time between the frames kept around the collapse (Fig. 4, movies) [s]")
+                                  description="time between the frames kept around the collapse (Fig. 4, movies; what "
+                                              "run.h5 keeps, not the results) [s]",
+                                  json_schema_extra=_in("output", changes_results=False))
     collapse_intervals: int = Field(3, ge=0, le=20,
-                                    description="intervals up to the avalanche whose frames are stored [-]")
+                                    description="intervals up to the avalanche whose frames are stored (what run.h5 "
+                                                "keeps, not the results) [-]",
+                                    json_schema_extra=_in("output", changes_results=False))
 
     @model_validator(mode="after")
     def _check_speeds(self) -> "RunConfig":
@@ -233,31 +301,58 @@ def default_values() -> dict[str, Any]:
     return RunConfig().model_dump(mode="json")
 
 
+def section_of(name: str) -> str:
+    """The section of SECTIONS that field ``name`` belongs to."""
+    return RunConfig.model_fields[name].json_schema_extra["section"]
+
+
+def changes_results(name: str) -> bool:
+    """Whether field ``name`` can change a run's results (trajectory, table, summary)."""
+    return RunConfig.model_fields[name].json_schema_extra["changes_results"]
+
+
+def fields_in(section: str) -> tuple[str, ...]:
+    """The fields of one section, in their order in RunConfig."""
+    return tuple(name for name in RunConfig.model_fields if section_of(name) == section)
+
+
+RESULT_FIELDS = tuple(name for name in RunConfig.model_fields if changes_results(name))
+
 SWEEP_TABLES = ("sweep", "grid", "points", "base")
 
 
 def run_table(data: dict[str, Any], source: str = "config") -> dict[str, Any]:
-    """The run parameters of a parsed TOML file: its top-level keys merged with its ``[run]`` table.
+    """The run parameters of a parsed TOML file: its top-level keys merged with its ``[run]`` table
+    and its section tables (``[physics]``, ``[protocol]``, ``[numerics]``, ``[output]``: SECTIONS).
 
-    A key given in both places, a table other than ``[run]`` (a sweep file's ``[sweep]``, ``[grid]``,
-    ...) or a ``run`` that is not a table is refused with a ConfigError: no key is ever ignored."""
-    tables = [k for k, v in data.items() if isinstance(v, (dict, list)) and k != "run" and not _is_value_list(v)]
+    A key given twice (at top level and in a table, or in two tables), a key in a section table it
+    does not belong to, a table of another name (a sweep file's ``[sweep]``, ``[grid]``, ...) or a
+    ``run`` or section that is not a table is refused with a ConfigError: no key is ever ignored.
+    Unknown keys are left for ``RunConfig.build`` to refuse."""
+    groups = ("run", *SECTIONS)
+    tables = [k for k, v in data.items() if isinstance(v, (dict, list)) and k not in groups and not _is_value_list(v)]
     if any(t in SWEEP_TABLES for t in tables):
         raise ConfigError("config", f"{source} is a sweep file ([{'], ['.join(t for t in tables if t in SWEEP_TABLES)}]): "
                                     f"run it with `tiltdem sweep {source}`")
     if tables:
         raise ConfigError("config", f"{source}: unknown table(s) [{'], ['.join(tables)}]; run parameters go at top "
-                                    "level or under [run]")
-    top = {k: v for k, v in data.items() if k != "run"}
-    if "run" not in data:
-        return top
-    table = data["run"]
-    if not isinstance(table, dict):
-        raise ConfigError("config", f"{source}: `run` must be a table ([run]), got {table!r}")
-    both = sorted(set(top) & set(table))
-    if both:
-        raise ConfigError(both[0], f"given both at top level and under [run] in {source}; keep one")
-    return {**top, **table}
+                                    f"level, under [run] or under their section ([{'], ['.join(SECTIONS)}])")
+    merged = {k: v for k, v in data.items() if k not in groups}
+    where = dict.fromkeys(merged, "at top level")
+    for group in groups:
+        if group not in data:
+            continue
+        table = data[group]
+        if not isinstance(table, dict):
+            raise ConfigError("config", f"{source}: `{group}` must be a table ([{group}]), got {table!r}")
+        for key, value in table.items():
+            if group != "run" and key in RunConfig.model_fields and section_of(key) != group:
+                raise ConfigError(key, f"belongs under [{section_of(key)}], not [{group}] in {source}")
+            if key in merged:
+                raise ConfigError(key, f"given both {where[key]} and under [{group}] in {source}; keep one")
+            merged[key] = value
+            where[key] = f"under [{group}]"
+    return merged
 
 
 def _is_value_list(value: Any) -> bool:
@@ -333,15 +428,21 @@ def _config_error(exc: ValidationError) -> ConfigError:
 
 
 def parameters_markdown() -> str:
-    """The table of docs/parameters.md, generated from the fields (a test keeps the file in sync)."""
-    lines = ["| name | default | allowed | meaning [unit] |", "|---|---|---|---|"]
-    for name, field in RunConfig.model_fields.items():
-        default = field.default
-        allowed = describe_range(name) if any(
-            getattr(m, a, None) is not None for m in field.metadata for a in ("gt", "ge", "lt", "le")) else ""
-        if not allowed and hasattr(field.annotation, "__args__") and all(
-                isinstance(a, str) for a in field.annotation.__args__):
-            allowed = " / ".join(f"`{a}`" for a in field.annotation.__args__)
-        allowed = allowed.removeprefix("must be ")
-        lines.append(f"| `{name}` | {default!r} | {allowed} | {field.description} |")
-    return "\n".join(lines) + "\n"
+    """The tables of docs/parameters.md, one per section, generated from the fields (a test keeps the
+    file in sync)."""
+    lines = []
+    for section, what in SECTIONS.items():
+        lines += [f"### `[{section}]`: {what}", "", "| name | default | allowed | changes results | meaning [unit] |",
+                  "|---|---|---|---|---|"]
+        for name in fields_in(section):
+            field = RunConfig.model_fields[name]
+            allowed = describe_range(name) if any(
+                getattr(m, a, None) is not None for m in field.metadata for a in ("gt", "ge", "lt", "le")) else ""
+            if not allowed and hasattr(field.annotation, "__args__") and all(
+                    isinstance(a, str) for a in field.annotation.__args__):
+                allowed = " / ".join(f"`{a}`" for a in field.annotation.__args__)
+            allowed = allowed.removeprefix("must be ")
+            results = "yes" if changes_results(name) else "no"
+            lines.append(f"| `{name}` | {field.default!r} | {allowed} | {results} | {field.description} |")
+        lines.append("")
+    return "\n".join(lines)

@@ -110,7 +110,7 @@ def sphere_fields(run, n: int | None = None) -> SphereFields:
     n = n if n is not None else run.snapshot_numbers[-1]
     st = run.state_at(n)
     d = run.d
-    df = contact_split(st.position, st.z, d, run.config.contact_threshold)
+    df = contact_split(st.position, st.z, d, run.config.contact_threshold * d)  # [d] -> [m]
     df.insert(0, "id", st.id)
     df.insert(1, "x_over_d", st.position[:, 0] / d)
     df.insert(2, "y_over_d", st.position[:, 1] / d)

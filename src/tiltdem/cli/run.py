@@ -21,10 +21,12 @@ FLAG_TYPES = {"scale": int, "seed": int, "max_extractions": int, "threads": int}
 
 
 def _flag_help(name: str) -> str:
-    from ..config import describe_field
+    from ..config import changes_results, describe_field
     from ..protocol.setup import THREADS_PAY_FROM
 
     text = describe_field(name)
+    if not changes_results(name):
+        text += "; does not change the results"
     if name == "interval":
         text += "; or 'adaptive': the next extraction as soon as the pile is at rest (at most interval)"
     if name == "threads":
@@ -55,21 +57,27 @@ def _interval(text: str):
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``tiltdem run`` to the parser."""
+    from ..config import SECTIONS, section_of
+
     r = sub.add_parser("run", help="run the extraction protocol once",
                        description="Run the paper's protocol (settle, shake, rest, extractions until the avalanche) "
                                    "and write a run folder. Every parameter: docs/parameters.md; any of them can be "
                                    "set in a TOML file.")
-    r.add_argument("config", nargs="?", help="optional TOML file of run parameters, at top level or under [run] "
-                                             "(flags override it)")
+    r.add_argument("config", nargs="?", help="optional TOML file of run parameters, at top level, under [run] or "
+                                             "under their section's table, e.g. [physics] (flags override it)")
+    groups = {section: r.add_argument_group(f"[{section}]: {what}") for section, what in SECTIONS.items()}
     for name in RUN_FLAGS:
         conv = _interval if name == "interval" else _typed(name, FLAG_TYPES.get(name, float))
-        r.add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None, help=_flag_help(name))
-    r.add_argument("--energy-balance", dest="energy_balance", action="store_const", const=True, default=None,
-                   help=_flag_help("energy_balance"))
-    r.add_argument("--extraction-order", metavar="FILE", default=None,
-                   help="extract the spheres in this order instead of at random: one sphere id a line (ids as in "
-                        "run.h5), or a run's extractions.csv (its extracted_id column); an id not inside at its "
-                        "turn is an error, or is skipped with extraction_order_missing = 'skip' in the TOML")
+        groups[section_of(name)].add_argument("--" + name.replace("_", "-"), dest=name, type=conv, default=None,
+                                              help=_flag_help(name))
+    groups[section_of("energy_balance")].add_argument(
+        "--energy-balance", dest="energy_balance", action="store_const", const=True, default=None,
+        help=_flag_help("energy_balance"))
+    groups[section_of("extraction_order")].add_argument(
+        "--extraction-order", metavar="FILE", default=None,
+        help="extract the spheres in this order instead of at random: one sphere id a line (ids as in run.h5), or a "
+             "run's extractions.csv (its extracted_id column); an id not inside at its turn is an error, or is skipped "
+             "with extraction_order_missing = 'skip' in the TOML")
     r.add_argument("--resume", metavar="RUN", default=None,
                    help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit)")
     r.add_argument("--out", default=None,

@@ -43,7 +43,7 @@ def warm_up_kernels(cfg: RunConfig) -> float:
     scene, _ = build_scene(cfg.model_copy(update={"scale": 1, "extraction_order": None}))
     scene.enable_trace(1, 4)
     scene.run(steps=1)
-    scene_fields(scene, cfg.contact_threshold)
+    scene_fields(scene, cfg.contact_threshold * cfg.diameter)
     scene.kinetic_energy()
     return wallclock.perf_counter() - t0
 

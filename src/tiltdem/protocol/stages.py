@@ -89,7 +89,7 @@ class Protocol:
         sc = self.scene
         n0 = sc.n_spheres
         self.advance(cfg.settle_time, "settle", 0)
-        z, _, _ = scene_fields(sc, cfg.contact_threshold)
+        z, _, _ = scene_fields(sc, cfg.contact_threshold * cfg.diameter)
         inside = self.inside_ids()
         self.z_settle = float(z[inside].mean()) if inside.size else math.nan
         self.n_out_settle = int((sc.removed_reason == L.MIGRATED).sum())
@@ -194,7 +194,7 @@ class Protocol:
         """The table row of extraction n (``storage.output.COLUMNS``) and the fields it was measured
         from: (z_i, E_i [J]) of every sphere, by id."""
         sc = self.scene
-        z, e, _ = scene_fields(sc, self.cfg.contact_threshold)
+        z, e, _ = scene_fields(sc, self.cfg.contact_threshold * self.cfg.diameter)
         inside = self.inside_ids()
         migrated = (sc.removed_reason == L.MIGRATED) & (sc.removed_step > step_start) & (sc.removed_step <= sc.step)
         n_out = int(migrated.sum())

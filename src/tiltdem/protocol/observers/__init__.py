@@ -34,7 +34,7 @@ __all__ = ["Checkpoints", "CollapseFrames", "ExtractionTable", "Observer", "Obse
 def standard_observers(cfg: RunConfig) -> list[Observer]:
     """The observers of every run of ``cfg`` (they write files only when the run has a folder)."""
     return [RunLog(), ExtractionTable(), Trace(),
-            CollapseFrames(cfg.collapse_intervals, cfg.avalanche_threshold, cfg.contact_threshold),
+            CollapseFrames(cfg.collapse_intervals, cfg.avalanche_threshold, cfg.contact_threshold * cfg.diameter),
             Snapshots(cfg.snapshot_every, cfg.snapshots_before_avalanche, cfg.avalanche_threshold),
             Checkpoints(cfg.checkpoint_every)]
 

@@ -83,7 +83,7 @@ class CollapseFrames(Observer):
     def __init__(self, intervals: int, avalanche: float, contact_threshold: float):
         self.intervals = intervals
         self.avalanche = avalanche
-        self.contact_threshold = contact_threshold
+        self.contact_threshold = contact_threshold  # [m]
         self.groups: deque[list[dict[str, Any]]] = deque(maxlen=max(1, intervals))  # one list per interval
         self.n = -1  # the extraction of the last group
 
