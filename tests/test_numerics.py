@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 import tiltdem
-from tiltdem.numerics import drop_stale_kernel_caches, kernel_sources
+from tiltdem.numerics import drop_stale_kernel_caches, kernel_digest, kernel_sources
 
 pytestmark = pytest.mark.unit
 
@@ -46,6 +46,15 @@ def test_editing_the_cli_keeps_the_kernel_caches(tmp_path):
     (pkg / "cli.py").write_text("print('changed')\n")
     assert not drop_stale_kernel_caches(pkg)
     assert all(path.exists() for path in cached)
+
+
+def test_the_engine_digest_changes_with_a_kernel_source_only(tmp_path):
+    pkg, _ = _package(tmp_path)
+    before = kernel_digest(pkg)
+    (pkg / "cli.py").write_text("print('changed')\n")
+    assert kernel_digest(pkg) == before
+    (pkg / "engine" / "constants.py").write_text("K = 2\n")  # what a kernel imports, two files away
+    assert kernel_digest(pkg) != before
 
 
 def test_the_kernel_sources_of_tiltdem():

@@ -3,6 +3,6 @@
 from .contact.parameters import ContactCoefficients, ContactLaw
 from .engine.scene import Contacts, Scene
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["ContactLaw", "ContactCoefficients", "Scene", "Contacts", "__version__"]

@@ -8,7 +8,8 @@
   (last bits), which is why bit-equality is promised per machine, not across machines.
 
 Also here: the guard against stale caches of edited callees and the threading layer's priority,
-both applied by ``prepare_kernels()``, and the helper that builds one kernel both serial and threaded.
+both applied by ``prepare_kernels()``, the engine fingerprint (which kernel code produced a result),
+and the helper that builds one kernel both serial and threaded.
 
 Importing this module (or any of tiltdem) changes nothing: no cache file is touched and Numba's
 configuration is left as it is. ``prepare_kernels()`` must run before the first call of any kernel
@@ -24,6 +25,7 @@ import ast
 import hashlib
 import os
 import types
+from functools import lru_cache
 from pathlib import Path
 
 import numba
@@ -61,28 +63,47 @@ def kernel_sources(package: Path) -> list[Path]:
     return sorted(found)
 
 
+def kernel_digest(package: Path) -> str:
+    """sha256 (hex) of the kernel sources (``kernel_sources``): each file's path relative to the
+    package, then its bytes, in sorted path order."""
+    package = package.resolve()
+    digest = hashlib.sha256()
+    for path in kernel_sources(package):
+        digest.update(path.relative_to(package).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+@lru_cache(maxsize=1)
+def engine_fingerprint() -> str:
+    """The engine of this tiltdem: the first 12 hex digits of ``kernel_digest`` of the package.
+
+    It changes exactly when the compiled kernel code does (not with ``__version__``, nor with the
+    CLI or the figures); written in summary.json (``engine``), run.h5 and checkpoints, whose resume
+    needs the same engine. Not covered: the Python that drives the kernels (engine/scene.py, the
+    protocol), the CPU and the Numba version, which can change bits too."""
+    return kernel_digest(Path(__file__).resolve().parent)[:12]
+
+
 def drop_stale_kernel_caches(package: Path = Path(__file__).resolve().parent) -> bool:
     """Delete the package's Numba cache files if any kernel source changed since they were written.
 
     Numba checks only the file of each cached function, not the files of the functions it calls
     (a kernel in loop.py keeps running an old copy of a kernel edited in passes.py). A stamp of
-    the kernel sources (``kernel_sources``: the kernels' files and what they import) in
+    the kernel sources (``kernel_digest``: the kernels' files and what they import) in
     ``__pycache__/kernels.stamp`` catches that; editing the CLI or a figure keeps the caches.
     Returns True if caches were dropped. A read-only installation is left alone (its sources do
     not change), and so are caches that NUMBA_CACHE_DIR puts elsewhere."""
     package = package.resolve()
-    digest = hashlib.sha1()
-    for path in kernel_sources(package):
-        digest.update(str(path.relative_to(package)).encode())
-        digest.update(path.read_bytes())
+    digest = kernel_digest(package)
     stamp = package / "__pycache__" / "kernels.stamp"
     try:
-        if stamp.is_file() and stamp.read_text() == digest.hexdigest():
+        if stamp.is_file() and stamp.read_text() == digest:
             return False
         for cached in (*package.rglob("__pycache__/*.nbi"), *package.rglob("__pycache__/*.nbc")):
             cached.unlink(missing_ok=True)
         stamp.parent.mkdir(exist_ok=True)
-        stamp.write_text(digest.hexdigest())
+        stamp.write_text(digest)
     except OSError:
         return False
     return True
