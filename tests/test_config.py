@@ -1,4 +1,4 @@
-"""The config's sections, what changes the results, and its units."""
+"""The config's sections, its identity (what changes the results), and its units."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from tiltdem.config import RESULT_FIELDS, SECTIONS, RunConfig, changes_results, 
 from tiltdem.errors import ConfigError
 from tiltdem.measure.contacts import scene_fields
 from tiltdem.protocol.experiment import Experiment
+from tiltdem.sweeps.keys import key_of_config, run_key
 
 NOT_RESULTS = {"threads", "checkpoint_every", "snapshot_every", "snapshots_before_avalanche", "frame_interval",
                "collapse_intervals"}
@@ -38,6 +39,23 @@ def test_every_length_is_in_diameters_but_the_diameter():
     assert in_metres == ["diameter"]
     for name in ("fence_height", "fence_thickness", "fence_gap", "lattice_gap", "skin", "contact_threshold"):
         assert RunConfig.model_fields[name].description.endswith("[d]"), name
+
+
+# ---------------------------------------------------------------- the identity
+def test_the_hash_ignores_threads_and_output_cadences_but_not_results():
+    base = RunConfig()
+    for same in ({"threads": 2}, {"checkpoint_every": 1}, {"snapshot_every": 3}, {"frame_interval": 0.5},
+                 {"collapse_intervals": 0}, {"snapshots_before_avalanche": 0}):
+        assert RunConfig(**same).config_hash() == base.config_hash(), same
+    for other in ({"theta": 21.0}, {"seed": 2}, {"dt": 2e-5}, {"skin": 0.2}, {"energy_balance": True},
+                  {"trace_interval": 0.02}, {"contact_threshold": 1e-3}):
+        assert RunConfig(**other).config_hash() != base.config_hash(), other
+    # defaults-insensitive: a default given explicitly is the same run; one hash everywhere
+    assert RunConfig(theta=20.0, mu=0.7).config_hash() == base.config_hash()
+    cfg = RunConfig(theta=25.0, threads=2)
+    assert run_key(cfg) == cfg.config_hash() == RunConfig(theta=25.0).config_hash()
+    assert key_of_config(cfg.model_dump(mode="json")) == cfg.config_hash()
+    assert cfg.result_differences(RunConfig(theta=26.0, threads=1)) == ["theta"]
 
 
 # ---------------------------------------------------------------- TOML sections

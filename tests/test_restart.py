@@ -43,12 +43,14 @@ def reference(tmp_path_factory):
     return out, result
 
 
-def _same_run(a, b) -> None:
-    """Two run folders hold the same results, bit for bit (wall time and resume count aside)."""
+def _same_run(a, b, frames: bool = True) -> None:
+    """Two run folders hold the same results, bit for bit (wall time and resume count aside; the
+    config only in the fields that change the results); ``frames``: and the same collapse frames."""
     sa, sb = (json.loads((f / "summary.json").read_text()) for f in (a, b))
     for key in sa:
-        if key not in ("wall_time", "compile_time", "resumes", "checkpoints", "checkpoint_time"):
+        if key not in ("wall_time", "compile_time", "resumes", "checkpoints", "checkpoint_time", "config"):
             assert sa[key] == sb[key], key
+    assert RunConfig(**sa["config"]).result_differences(RunConfig(**sb["config"])) == []
     assert (a / "extractions.csv").read_text() == (b / "extractions.csv").read_text()
     with h5py.File(a / "run.h5") as ha, h5py.File(b / "run.h5") as hb:
         assert sorted(ha["snapshots"]) == sorted(hb["snapshots"])
@@ -56,8 +58,8 @@ def _same_run(a, b) -> None:
             for key in ("id", "position", "velocity", "spin", "z", "E", "force", "torque", "contacts/fn",
                         "contacts/id2", "contacts/sliding"):
                 np.testing.assert_array_equal(ha["snapshots"][name][key][()], hb["snapshots"][name][key][()])
-        assert sorted(ha["frames"]) == sorted(hb["frames"])
-        for name in ha["frames"]:
+        assert sorted(ha["frames"]) == sorted(hb["frames"]) or not frames
+        for name in ha["frames"] if frames else ():
             for key in ("position", "force", "contacts/ft"):
                 np.testing.assert_array_equal(ha["frames"][name][key][()], hb["frames"][name][key][()])
         for key in ("t", "E_kinetic", "N_active"):
@@ -104,6 +106,33 @@ def test_resume_after_sigkill_through_the_cli(reference, tmp_path):
     _same_run(ref_folder, out)
 
 
+def test_resume_on_two_threads_through_the_cli_is_bit_identical(reference, tmp_path):
+    """threads does not change the results: --resume accepts another value, the rest of the run
+    uses it, and the folder ends as the uninterrupted one-thread run's, bit for bit."""
+    ref_folder, _ = reference
+    out = tmp_path / "cut"
+    with pytest.raises(Stop):
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash_in_interval(3, 3.9))
+    assert main(["run", "--resume", str(out), "--threads", "2", "--quiet"]) == 0
+    _same_run(ref_folder, out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["threads"] == 2 and summary["resumes"] == 1
+
+
+def test_resume_with_other_output_cadences(reference, tmp_path):
+    """A resume may change what run.h5 stores (here five times fewer, longer chunks between the
+    loop's returns to Python): the same table, trace and final snapshot as the uninterrupted run."""
+    ref_folder, _ = reference
+    out = tmp_path / "cut"
+    with pytest.raises(Stop):
+        Experiment(RunConfig.build(**FAST)).run(out, progress=crash_in_interval(3, 3.9))
+    cadences = {"frame_interval": 0.5, "collapse_intervals": 1, "checkpoint_every": 2}
+    Experiment.resume(out, overrides=cadences).run(out)
+    _same_run(ref_folder, out, frames=False)
+    with h5py.File(out / "run.h5") as h5:
+        assert len(h5["frames"]) > 0
+
+
 def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
     ref_folder, _ = reference
     assert main(["run", "--resume", str(ref_folder)]) == 2
@@ -112,9 +141,12 @@ def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
 
     with pytest.raises(Stop):
         Experiment(RunConfig.build(**FAST)).run(out, progress=crash_in_interval(2, 3.0))
-    assert main(["run", "--resume", str(out), "--theta", "25", "--quiet"]) == 2
+    assert main(["run", "--resume", str(out), "--theta", "25", "--threads", "2", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "another config" in err and "theta" in err
+    assert len(err.strip().splitlines()) == 1
+    assert "another config (differs in: theta, which change the results)" in err  # threads may change
+    with pytest.raises(CheckpointError, match=r"differs in: energy_balance, trace_interval, which change the results"):
+        Experiment.resume(out, overrides=dict(energy_balance=True, trace_interval=0.02, frame_interval=0.2))
     import tiltdem.protocol.runfolder as R
 
     monkeypatch.setattr(R, "__version__", "9.9.9")

@@ -401,6 +401,33 @@ def test_a_lost_worker_loses_nothing(reference, client, tmp_path):
     assert table(folder).equals(table(reference["folder"]))
 
 
+def test_a_sweep_that_only_changes_threads_finds_its_finished_runs(reference, tmp_path):
+    """threads does not change the results, so it is not in the run's key: the finished runs of a
+    sweep are found by the same sweep on two threads, also from a catalog keyed as tiltdem 0.1 did
+    (every non-default parameter, threads included), rekeyed from its stored configs."""
+    import hashlib
+    import shutil
+
+    from tiltdem.config import default_values
+
+    folder = tmp_path / "threads"
+    shutil.copytree(reference["folder"], folder)
+    (folder / "catalog.lock").unlink()
+    with sqlite3.connect(folder / "catalog.sqlite") as con:  # as if run on 2 threads by tiltdem 0.1
+        for h, config in con.execute("SELECT hash, config FROM runs").fetchall():
+            data = {**json.loads(config), "threads": 2}
+            changed = {k: v for k, v in data.items() if v != default_values()[k]}
+            old_key = hashlib.sha256(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:16]
+            con.execute("UPDATE runs SET hash = ?, config = ?, threads = 2 WHERE hash = ?", (old_key, json.dumps(data), h))
+    two = tmp_path / "two.toml"
+    two.write_text(reference["toml"].read_text().replace("[base]\n", "[base]\nthreads = 2\n"))
+    assert {c.threads for c in load_sweep(two).runs} == {2}
+    for toml in (two, reference["toml"]):
+        r = run_sweep(toml, out=folder, workers=1, progress=False, log=lambda m: None)
+        assert (r.submitted, r.skipped) == (0, 6), toml
+    assert sorted(Catalog(folder).frame()["hash"]) == sorted(table(reference["folder"])["hash"])
+
+
 @pytest.mark.unit
 def test_an_older_catalog_gets_the_new_columns(tmp_path):
     """A catalog written before stopped_by (and the largest migration) existed opens with them added."""

@@ -241,36 +241,50 @@ class RunConfig(BaseModel):
         th = math.radians(self.theta)
         return (0.0, -self.gravity * math.sin(th), -self.gravity * math.cos(th))
 
-    # fields that name a run in its default folder, and fields that do not change its results
+    # fields that name a run in its default folder
     NAME_FIELDS: ClassVar[tuple[str, ...]] = ("scale", "theta", "mu", "seed", "adaptive_interval")
-    SAME_RESULTS: ClassVar[tuple[str, ...]] = ("threads", "checkpoint_every")
 
     def run_name(self) -> str:
         """The default run folder's name: ``s{scale}-theta{theta}-mu{mu}-seed{seed}`` (``-order``
         instead of the seed for a given ``extraction_order``), then ``-adaptive`` for the adaptive
-        interval and ``-`` a short hash of every other field that differs from its default, and of
-        theta and mu when the name rounds them: two configs never share a name. ``threads`` and
-        ``checkpoint_every`` are left out: they give the same results, bit for bit."""
+        interval and ``-`` a short hash of every other field that changes the results and differs
+        from its default, and of theta and mu when the name rounds them: two configs with different
+        results never share a name. Fields that do not change the results (``threads``,
+        ``checkpoint_every``, the output cadences) are left out."""
         theta, mu = f"{self.theta:g}", f"{self.mu:g}"
         order = "order" if self.extraction_order is not None else f"seed{self.seed}"
         name = f"s{self.scale}-theta{theta}-mu{mu}-{order}"
         if self.adaptive_interval:
             name += "-adaptive"
-        defaults = default_values()
-        rest = {k: v for k, v in self.model_dump(mode="json").items()
-                if k not in self.NAME_FIELDS + self.SAME_RESULTS and v != defaults[k]}
+        rest = {k: v for k, v in self.changed_results().items() if k not in self.NAME_FIELDS}
         if float(theta) != self.theta or float(mu) != self.mu:  # the name rounds them
             rest.update(theta=self.theta, mu=self.mu)
-        if self.extraction_order is not None and self.seed != defaults["seed"]:
+        if self.extraction_order is not None and self.seed != default_values()["seed"]:
             rest["seed"] = self.seed
         if rest:
             name += "-" + hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()[:8]
         return name
 
+    def changed_results(self) -> dict[str, Any]:
+        """The fields that change the results and differ from their defaults, as JSON values."""
+        defaults = default_values()
+        return {k: v for k, v in self.model_dump(mode="json").items() if k in RESULT_FIELDS and v != defaults[k]}
+
     def config_hash(self) -> str:
-        """A stable hash of every field (sha256 of the sorted JSON), first 16 hex digits."""
-        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        """The run's identity: sha256 of the sorted JSON of ``changed_results()``, first 16 hex digits.
+
+        A config is the defaults plus those fields, so the hash names every result it gives; a field
+        that does not change the results (``threads``, ...) does not enter it, nor does a parameter a
+        later tiltdem adds with a default. A changed default changes the hash of the configs that
+        kept the old value (their runs are rightly run again). Used by the resume check, summary.json,
+        run.h5 and the sweep catalog's key."""
+        text = json.dumps(self.changed_results(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def result_differences(self, other: "RunConfig") -> list[str]:
+        """Names of the fields that change the results and differ between ``self`` and ``other``."""
+        mine, theirs = self.model_dump(mode="json"), other.model_dump(mode="json")
+        return [k for k in RESULT_FIELDS if mine[k] != theirs[k]]
 
     # --- construction with readable errors
     @classmethod
@@ -283,7 +297,8 @@ class RunConfig(BaseModel):
 
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> "RunConfig":
-        """Read a TOML file of fields (top level or a [run] table); ``overrides`` win."""
+        """Read a TOML file of fields (top level, a [run] table or section tables: ``run_table``);
+        ``overrides`` win."""
         try:
             data = tomllib.loads(Path(path).read_text())
         except FileNotFoundError:

@@ -79,7 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
              "run's extractions.csv (its extracted_id column); an id not inside at its turn is an error, or is skipped "
              "with extraction_order_missing = 'skip' in the TOML")
     r.add_argument("--resume", metavar="RUN", default=None,
-                   help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit)")
+                   help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit); flags "
+                        "may change only what does not change the results, e.g. --threads")
     r.add_argument("--out", default=None,
                    help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed}, then -adaptive and a "
                         "short hash of any other parameter that is not the default); must not hold a run already")

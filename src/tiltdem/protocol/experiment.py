@@ -188,7 +188,8 @@ class Experiment:
                overrides: dict[str, Any] | None = None) -> "Experiment":
         """An experiment set to continue the interrupted run in ``folder`` from its last checkpoint, bit
         for bit. ``config_file`` (TOML) and ``overrides`` (RunConfig fields; None: not given) may be
-        given, and must leave the run's config as it was. Refuses with a one-line ``ConfigError``
+        given, and may change only the fields that do not change the results (``threads``, the output
+        cadences: the same ``config_hash``); the rest of the run uses them. Refuses with a one-line ``ConfigError``
         (``storage.checkpoint.CheckpointError`` for the checkpoint) of the parameter ``resume``: a folder
         missing, not a run, completed or without checkpoint; another config or tiltdem version; damage."""
         folder = Path(folder)
@@ -197,10 +198,10 @@ class Experiment:
             config = resume_config(folder, config_file, overrides)
             scene_state, meta, recent, frames = read_checkpoint(folder)
             checkpoint_version(meta, folder)
-            stored = checkpoint_config(meta, folder, config)
+            config = checkpoint_config(meta, folder, config)
         except (OSError, KeyError) as exc:
             raise ConfigError("resume", f"{folder}: not a readable run folder ({exc})") from None
-        exp = cls(stored)
+        exp = cls(config)
         exp.scene.load_state(scene_state)
         exp.protocol.load_state(meta)
         exp.clock.wall_before = float(meta["wall_time"])

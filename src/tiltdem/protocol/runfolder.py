@@ -2,7 +2,8 @@
 
 Every refusal is a ``ConfigError`` naming the parameter (``out``, ``resume``) in one line. The
 checkpoint's identity (tiltdem version, config and its hash) is written by ``checkpoint_identity``
-and checked by ``checkpoint_version`` and ``checkpoint_config``.
+and checked by ``checkpoint_version`` and ``checkpoint_config`` (a resume may change only the fields
+that do not change the results).
 """
 
 from __future__ import annotations
@@ -85,8 +86,10 @@ def checkpoint_version(meta: dict[str, Any], folder: Path) -> None:
 
 
 def checkpoint_config(meta: dict[str, Any], folder: Path, config: RunConfig | None) -> RunConfig:
-    """The checkpoint's config; refuses one this tiltdem cannot read, one that does not match its hash,
-    and (``config`` given) one other than ``config``."""
+    """The config the resumed run goes on with: the checkpoint's, or ``config`` if given, which must
+    have the same identity (``config_hash``: it may change only the fields that do not change the
+    results, e.g. threads). Refuses a checkpoint config this tiltdem cannot read or that does not
+    match its hash, and a ``config`` of another identity, naming the result fields that differ."""
     try:
         stored = RunConfig(**meta["config"])
     except ValidationError as exc:
@@ -95,9 +98,11 @@ def checkpoint_config(meta: dict[str, Any], folder: Path, config: RunConfig | No
                               "written by another build; start the run again") from None
     if stored.config_hash() != meta["config_hash"]:
         raise CheckpointError(f"{folder}: checkpoint's config does not match its hash: damaged, or written by "
-                              "an older build with other run parameters; start the run again")
-    if config is not None and config.config_hash() != meta["config_hash"]:
-        changed = [k for k, v in config.model_dump().items() if stored.model_dump().get(k) != v]
-        raise CheckpointError(f"{folder}: checkpoint is from another config (differs in: {', '.join(changed)}); "
-                              "resume without changing parameters, or start a new run")
-    return stored
+                              "a build with other defaults; start the run again")
+    if config is None:
+        return stored
+    if config.config_hash() != stored.config_hash():
+        changed = stored.result_differences(config)
+        raise CheckpointError(f"{folder}: checkpoint is from another config (differs in: {', '.join(changed)}, "
+                              "which change the results); resume without changing them, or start a new run")
+    return config

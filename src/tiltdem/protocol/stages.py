@@ -250,7 +250,10 @@ class Protocol:
                 "n_out_settle": self.n_out_settle, "order_pos": self.order_pos}
 
     def load_state(self, meta: dict[str, Any]) -> None:
-        """Continue from a checkpoint's ``state()``."""
+        """Continue from a checkpoint's ``state()`` (after the scene's ``load_state``)."""
+        # the trace buffer as this config sizes it (a resume may change frame_interval); a checkpoint
+        # is taken after a stage's end, which empties the buffer, so nothing is lost
+        self.scene.enable_trace(self.cadence.trace, self.cadence.chunk // self.cadence.trace + 2)
         self.rng.bit_generator.state = meta["rng"]
         self.rows = list(meta["rows"])
         self.z_settle = meta["z_settle"]

@@ -2,9 +2,10 @@
 
 ``<sweep folder>/catalog.sqlite``, table ``runs``:
 
-* ``hash`` (primary key: ``tiltdem.sweeps.keys.run_key``, the hash of the config's non-default
-  fields, which names the full config and survives new tiltdem parameters), ``config_hash``
-  (``RunConfig.config_hash()`` of every field, as in summary.json), ``status`` (``pending``, ``running``,
+* ``hash`` (primary key: ``RunConfig.config_hash()``, the run's identity: the hash of the fields that
+  change the results and differ from their defaults, which survives new tiltdem parameters and
+  ignores ``threads``; rows of a catalog keyed otherwise are re-keyed from their stored configs on
+  opening), ``config_hash`` (the same, as in summary.json), ``status`` (``pending``, ``running``,
   ``done``, ``failed``), ``attempts``, ``error`` (the last error, with its traceback's last line),
   ``folder`` (the run folder, relative to the sweep folder), ``worker``, ``submitted``, ``started``,
   ``finished`` (Unix times);

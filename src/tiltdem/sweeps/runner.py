@@ -1,7 +1,7 @@
 """One run of a sweep, as a worker executes it: the ordinary single-run code, written atomically.
 
 The run writes into ``<runs>/<key>.partial-<token>`` and, once it has completed, that folder is
-renamed to ``<runs>/<key>`` (``key``: ``tiltdem.sweeps.keys.run_key``). A folder named by the bare
+renamed to ``<runs>/<key>`` (``key``: ``RunConfig.config_hash()``, ``tiltdem.sweeps.keys``). A folder named by the bare
 key is therefore always a finished run
 (``summary.json`` with ``status = "completed"``); a killed or failed attempt leaves only a
 ``.partial-*`` folder, which the next sweep clears. The token is fresh for every attempt, so a
