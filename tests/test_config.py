@@ -1,14 +1,21 @@
-"""The config's sections, its identity (what changes the results), and its units."""
+"""The config's sections, its identity (what changes the results), its units, and the engine fingerprint."""
 
 from __future__ import annotations
 
+import json
 import re
+import tomllib
+from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 
+import tiltdem
 from tiltdem.config import RESULT_FIELDS, SECTIONS, RunConfig, changes_results, fields_in, run_table, section_of
 from tiltdem.errors import ConfigError
 from tiltdem.measure.contacts import scene_fields
+from tiltdem.numerics import engine_fingerprint, kernel_digest
 from tiltdem.protocol.experiment import Experiment
 from tiltdem.sweeps.keys import key_of_config, run_key
 
@@ -100,3 +107,20 @@ def test_contact_threshold_in_diameters_gives_the_z_of_the_same_overlap_in_metre
     z_none, _, _ = scene_fields(exp.scene, 0.0)
     assert result.rows[0]["z_mean"] == float(z_metres[inside].mean())
     assert result.rows[0]["z_mean"] < float(z_none[inside].mean())  # the threshold matters here
+
+
+# ---------------------------------------------------------------- versions
+def test_the_engine_fingerprint_names_the_kernel_sources(tmp_path):
+    pkg = Path(tiltdem.__file__).resolve().parent
+    fp = engine_fingerprint()
+    assert re.fullmatch(r"[0-9a-f]{12}", fp) and fp == kernel_digest(pkg)[:12]
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    assert tomllib.loads(pyproject.read_text())["project"]["version"] == tiltdem.__version__
+    result = Experiment(RunConfig.build(scale=1, settle_time=0.01, shake_time=0.0, rest_time=0.0,
+                                        max_extractions=0)).run(tmp_path / "r")
+    assert result.summary["engine"] == fp and result.summary["version"] == tiltdem.__version__
+    assert result.summary["config_hash"] == RunConfig(**result.summary["config"]).config_hash()
+    with h5py.File(tmp_path / "r" / "run.h5") as h5:
+        assert h5.attrs["engine"] == fp and h5.attrs["config_hash"] == result.summary["config_hash"]
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["engine"] == fp
+    assert np.isfinite(result.rows[0]["z_mean"])

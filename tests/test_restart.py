@@ -117,6 +117,9 @@ def test_resume_on_two_threads_through_the_cli_is_bit_identical(reference, tmp_p
     _same_run(ref_folder, out)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["config"]["threads"] == 2 and summary["resumes"] == 1
+    with h5py.File(out / "run.h5") as h5:
+        assert json.loads(h5.attrs["config"])["threads"] == 2 and h5.attrs["engine"] == summary["engine"]
+    assert "threads = 2 (was 1)" in (out / "run.log").read_text()
 
 
 def test_resume_with_other_output_cadences(reference, tmp_path):
@@ -130,7 +133,7 @@ def test_resume_with_other_output_cadences(reference, tmp_path):
     Experiment.resume(out, overrides=cadences).run(out)
     _same_run(ref_folder, out, frames=False)
     with h5py.File(out / "run.h5") as h5:
-        assert len(h5["frames"]) > 0
+        assert len(h5["frames"]) > 0 and json.loads(h5.attrs["config"])["frame_interval"] == 0.5
 
 
 def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
@@ -149,9 +152,15 @@ def test_resume_refusals(reference, tmp_path, capsys, monkeypatch):
         Experiment.resume(out, overrides=dict(energy_balance=True, trace_interval=0.02, frame_interval=0.2))
     import tiltdem.protocol.runfolder as R
 
-    monkeypatch.setattr(R, "__version__", "9.9.9")
-    with pytest.raises(CheckpointError, match="tiltdem 0"):
+    monkeypatch.setattr(R, "engine_fingerprint", lambda: "0123456789ab")
+    with pytest.raises(CheckpointError) as exc:
         Experiment.resume(out)
+    message = str(exc.value)
+    assert "\n" not in message and "this is engine 0123456789ab" in message
+    assert f"written by engine {read_checkpoint(out)[1]['engine']} (tiltdem {R.__version__})" in message
+    monkeypatch.undo()
+    monkeypatch.setattr(R, "__version__", "9.9.9")  # another version, the same engine: resumable
+    Experiment.resume(out)
     monkeypatch.undo()
     (out / "checkpoint.npz").write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(CheckpointError, match="damaged"):

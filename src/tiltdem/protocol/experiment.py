@@ -18,6 +18,7 @@ from typing import Any, Callable, Iterator
 from .. import __version__
 from ..config import RunConfig
 from ..errors import ConfigError
+from ..numerics import engine_fingerprint
 from ..storage.checkpoint import read_checkpoint
 from ..storage.output import RunWriter
 from .observers import Observer, Observers, Progress, Snapshots, standard_observers
@@ -136,7 +137,7 @@ class Experiment:
         """The run folder's summary.json, extractions.csv and run.h5: new, or a resumed run's cut back
         to its checkpoint."""
         cfg = self.cfg
-        header = (cfg.model_dump_json(), cfg.config_hash(), __version__)
+        header = (cfg.model_dump_json(), cfg.config_hash(), __version__, engine_fingerprint())
         if self.resumed is None:
             return RunWriter(out, *header)
         # frames are written at an avalanche: those of one before the checkpoint are final
@@ -191,7 +192,7 @@ class Experiment:
         given, and may change only the fields that do not change the results (``threads``, the output
         cadences: the same ``config_hash``); the rest of the run uses them. Refuses with a one-line ``ConfigError``
         (``storage.checkpoint.CheckpointError`` for the checkpoint) of the parameter ``resume``: a folder
-        missing, not a run, completed or without checkpoint; another config or tiltdem version; damage."""
+        missing, not a run, completed or without checkpoint; another config or engine; damage."""
         folder = Path(folder)
         check_resumable(folder)
         try:

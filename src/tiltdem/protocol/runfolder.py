@@ -1,7 +1,7 @@
 """A run's folder: the folder and config of a new run, and what a resume checks before it continues.
 
 Every refusal is a ``ConfigError`` naming the parameter (``out``, ``resume``) in one line. The
-checkpoint's identity (tiltdem version, config and its hash) is written by ``checkpoint_identity``
+checkpoint's identity (tiltdem version, engine, config and its hash) is written by ``checkpoint_identity``
 and checked by ``checkpoint_version`` and ``checkpoint_config`` (a resume may change only the fields
 that do not change the results).
 """
@@ -16,6 +16,7 @@ from pydantic import ValidationError
 from .. import __version__
 from ..config import RunConfig
 from ..errors import ConfigError
+from ..numerics import engine_fingerprint
 from ..storage.checkpoint import CheckpointError, has_checkpoint
 from ..storage.output import check_writable, clear_run_folder, run_folder_state, run_status, stored_config
 
@@ -74,15 +75,18 @@ def resume_config(folder: Path, config_file: str | Path | None, overrides: dict[
 
 # ---------------------------------------------------------------------- the checkpoint's identity
 def checkpoint_identity(cfg: RunConfig) -> dict[str, Any]:
-    """What a checkpoint records of who wrote it: tiltdem's version, the config and its hash."""
-    return {"version": __version__, "config_hash": cfg.config_hash(), "config": cfg.model_dump(mode="json")}
+    """What a checkpoint records of who wrote it: tiltdem's version, the engine, the config and its hash."""
+    return {"version": __version__, "engine": engine_fingerprint(), "config_hash": cfg.config_hash(),
+            "config": cfg.model_dump(mode="json")}
 
 
 def checkpoint_version(meta: dict[str, Any], folder: Path) -> None:
-    """Refuse a checkpoint written by another tiltdem version."""
-    if meta["version"] != __version__:
-        raise CheckpointError(f"{folder}: checkpoint written by tiltdem {meta['version']}, this is {__version__}: "
-                              "an exact restart needs the same version; start the run again")
+    """Refuse a checkpoint written by another engine (``numerics.engine_fingerprint``: the kernel
+    code; another tiltdem version with the same kernels resumes)."""
+    if meta.get("engine") != engine_fingerprint():
+        raise CheckpointError(f"{folder}: checkpoint written by engine {meta.get('engine') or 'unknown'} (tiltdem "
+                              f"{meta.get('version')}), this is engine {engine_fingerprint()} (tiltdem {__version__}): "
+                              "an exact restart needs the same engine; start the run again")
 
 
 def checkpoint_config(meta: dict[str, Any], folder: Path, config: RunConfig | None) -> RunConfig:

@@ -11,6 +11,7 @@ from typing import Any
 
 from .. import __version__
 from ..measure.regime import NOTABLE_MIGRATION, classify
+from ..numerics import engine_fingerprint
 from .stages import Protocol
 
 
@@ -40,6 +41,7 @@ def summarize(p: Protocol, status: str, error: str | None, times: dict[str, Any]
         "n_extractions": rows[-1]["n"] if rows else 0,
         "steps": p.scene.step, "sim_time": round(p.scene.time, 9),
         "wall_time": times["wall_time"], "compile_time": times["compile_time"], "version": __version__,
+        "engine": engine_fingerprint(),
         "n_s": out.n_s if out else None, "z_settle": p.z_settle,
         "N_out0": rows[0]["N_out"] if rows else None,
         "status": status, "error": error, "config_hash": cfg.config_hash(),

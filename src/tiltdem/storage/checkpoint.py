@@ -5,7 +5,8 @@ A checkpoint holds the scene's state (``Scene.state()``: the fields of the engin
 tangential springs of every sphere-sphere, floor and fence contact, the neighbour lists and their
 reference positions, the step counters, the energy balance's accumulators, so that a resumed run
 continues the same totals), the extraction RNG's state, the table rows so far, the snapshots and
-collapse frames still held in memory, and the config hash and tiltdem version. It is a NumPy ``.npz``
+collapse frames still held in memory, the config, its hash, the tiltdem version and the engine
+fingerprint (a resume needs the same engine: ``numerics.engine_fingerprint``). It is a NumPy ``.npz``
 (no pickle): arrays by name, plus one JSON string ``meta``. Written to ``checkpoint.npz.tmp`` and
 renamed, so a kill at any moment leaves either the old or the new checkpoint, never half of one.
 Checkpoints are taken at the end of an extraction's interval; a run killed mid-interval repeats
@@ -29,7 +30,7 @@ NAME = "checkpoint.npz"
 
 
 class CheckpointError(ConfigError):
-    """A checkpoint that cannot be used: missing, damaged, or from another config or version (a
+    """A checkpoint that cannot be used: missing, damaged, or from another config or engine (a
     ``ConfigError`` of the parameter ``resume``: the run given to resume)."""
 
     def __init__(self, message: str):

@@ -6,7 +6,8 @@ atomically (temporary file, then rename) at the end, or with ``status = "interru
 
 run.h5 layout:
 
-* attrs: ``config`` (JSON of every field), ``config_hash``, ``version``.
+* attrs: ``config`` (JSON of every field; after a resume, the resumed run's), ``config_hash`` (the run's
+  identity, ``RunConfig.config_hash``), ``version``, ``engine`` (``numerics.engine_fingerprint``).
 * ``extractions/<column>``: one resizable 1-D dataset per table column (see ``COLUMNS``).
 * ``snapshots/n_00012``: ``id`` (int64), ``position`` (m), ``velocity`` (m/s), ``spin`` (rad/s),
   ``z`` (lateral contacts), ``E`` (J), ``inside`` (bool), ``force`` (N) and ``torque`` (N m): the sum
@@ -158,7 +159,7 @@ def _jsonable(x: Any) -> Any:
 class RunWriter:
     """Writes one run folder as the run proceeds."""
 
-    def __init__(self, folder: str | Path, config_json: str, config_hash: str, version: str):
+    def __init__(self, folder: str | Path, config_json: str, config_hash: str, version: str, engine: str):
         self.folder = Path(folder)
         check_writable(self.folder)
         for name in ("summary.json", "extractions.csv", "run.h5"):
@@ -168,9 +169,7 @@ class RunWriter:
         self._csv.writerow(COLUMNS)
         self._csv_file.flush()
         self.h5 = h5py.File(self.folder / "run.h5", "w")
-        self.h5.attrs["config"] = config_json
-        self.h5.attrs["config_hash"] = config_hash
-        self.h5.attrs["version"] = version
+        self._write_header(config_json, config_hash, version, engine)
         g = self.h5.create_group("extractions")
         for c in COLUMNS:
             g.create_dataset(c, shape=(0,), maxshape=(None,), dtype="i8" if c in INT_COLUMNS else "f8", chunks=(256,))
@@ -181,6 +180,12 @@ class RunWriter:
         self.h5.create_group("frames")
         self.h5.flush()
 
+    def _write_header(self, config_json: str, config_hash: str, version: str, engine: str) -> None:
+        self.h5.attrs["config"] = config_json
+        self.h5.attrs["config_hash"] = config_hash
+        self.h5.attrs["version"] = version
+        self.h5.attrs["engine"] = engine
+
     @classmethod
     def reopen(cls, folder: str | Path, n_rows: int, t: float, fallback: dict[str, Any] | None = None,
                frames_until_step: int = -1) -> "RunWriter":
@@ -188,9 +193,9 @@ class RunWriter:
         table rows, the snapshots of those extractions, the frames of steps up to
         ``frames_until_step`` (those written at an avalanche before the checkpoint; -1: none) and the
         trace up to time ``t`` [s]; drop what was written after the checkpoint (it will be computed
-        again, identically). If run.h5 cannot
-        be opened, ``fallback`` = {"header": (config_json, config_hash, version), "rows": [...]} makes a
-        new one."""
+        again, identically). ``fallback`` = {"header": (config_json, config_hash, version, engine),
+        "rows": [...]}: the header attrs are rewritten from it (a resume may change the fields that do
+        not change the results, e.g. threads), and if run.h5 cannot be opened, it makes a new one."""
         self = cls.__new__(cls)
         self.folder = Path(folder)
         check_writable(self.folder)
@@ -212,6 +217,8 @@ class RunWriter:
                 fresh.add_row(row)
             fresh.h5.attrs["damaged_before_resume"] = f"{type(exc).__name__}: {exc}"
             return fresh
+        if fallback is not None:
+            self._write_header(*fallback["header"])
         g = self.h5["extractions"]
         for c in COLUMNS:
             g[c].resize((min(n_rows, g[c].shape[0]),))

@@ -8,6 +8,7 @@ from typing import Any
 
 from ... import __version__
 from ...config import RunConfig
+from ...numerics import engine_fingerprint
 from ...storage.runlog import RunLog as RunLogFile
 from ..summary import outcome_line
 from .base import Observer
@@ -17,7 +18,7 @@ def header(cfg: RunConfig) -> str:
     """The first lines of a new run's log: the main parameters and what is not default."""
     changed = {k: v for k, v in cfg.model_dump(mode="json").items() if v != RunConfig.model_fields[k].default}
     order = "extraction_order" if cfg.extraction_order is not None else f"seed {cfg.seed}"
-    return (f"tiltdem {__version__}: N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
+    return (f"tiltdem {__version__} (engine {engine_fingerprint()}): N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
             f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, {order}, "
             f"{'adaptive' if cfg.adaptive_interval else 'fixed'} interval, threads = {cfg.threads}\n"
             f"config hash {cfg.config_hash()}; not default: "
@@ -43,7 +44,11 @@ class RunLog(Observer):
             return
         self.file = RunLogFile(exp.files.folder, append=exp.resumed is not None)
         if exp.resumed is not None:
-            self.note(exp, f"resumed after extraction {exp.resumed_after} (resume {exp.resumes}), tiltdem {__version__}")
+            was = exp.resumed["config"]  # the checkpoint's; a resume may change the fields that do not change the results
+            changed = "".join(f"; {k} = {v} (was {was.get(k)})" for k, v in exp.cfg.model_dump(mode="json").items()
+                              if v != was.get(k))
+            self.note(exp, f"resumed after extraction {exp.resumed_after} (resume {exp.resumes}), tiltdem {__version__}, "
+                           f"engine {engine_fingerprint()}{changed}")
         else:
             self.note(exp, header(exp.cfg))
         for text in exp.warnings:
