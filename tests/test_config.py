@@ -102,7 +102,7 @@ def test_contact_threshold_in_diameters_gives_the_z_of_the_same_overlap_in_metre
     metres = 1e-6
     exp = Experiment(RunConfig.build(**fast, contact_threshold=metres / 0.04))
     result = exp.run()
-    inside = exp.inside_ids()
+    inside = exp.protocol.inside_ids()
     z_metres, _, _ = scene_fields(exp.scene, metres)
     z_none, _, _ = scene_fields(exp.scene, 0.0)
     assert result.rows[0]["z_mean"] == float(z_metres[inside].mean())
