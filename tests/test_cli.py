@@ -92,6 +92,7 @@ def test_parameters_page_is_in_sync():
     assert parameters_markdown() in page.read_text(), "regenerate docs/parameters.md"
 
 
+@pytest.mark.unit
 def test_run_help_groups_the_flags_by_section(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["run", "--help"])

@@ -30,6 +30,7 @@ def _toml(tmp_path, text: str):
 
 
 # ---------------------------------------------------------------- sections, flags and units
+@pytest.mark.unit
 def test_every_field_has_a_section_a_result_flag_and_a_unit():
     for name, field in RunConfig.model_fields.items():
         assert section_of(name) in SECTIONS, name
@@ -41,6 +42,7 @@ def test_every_field_has_a_section_a_result_flag_and_a_unit():
     assert {"dt", "skin", "vmax"} == set(fields_in("numerics"))
 
 
+@pytest.mark.unit
 def test_every_length_is_in_diameters_but_the_diameter():
     in_metres = [n for n, f in RunConfig.model_fields.items() if f.description.endswith("[m]")]
     assert in_metres == ["diameter"]
@@ -49,6 +51,7 @@ def test_every_length_is_in_diameters_but_the_diameter():
 
 
 # ---------------------------------------------------------------- the identity
+@pytest.mark.unit
 def test_the_hash_ignores_threads_and_output_cadences_but_not_results():
     base = RunConfig()
     for same in ({"threads": 2}, {"checkpoint_every": 1}, {"snapshot_every": 3}, {"frame_interval": 0.5},
@@ -66,6 +69,7 @@ def test_the_hash_ignores_threads_and_output_cadences_but_not_results():
 
 
 # ---------------------------------------------------------------- TOML sections
+@pytest.mark.unit
 def test_a_sectioned_toml_loads(tmp_path):
     cfg = RunConfig.from_toml(_toml(tmp_path, "seed = 4\n[physics]\ntheta = 22.0\nmu = 0.6\n[protocol]\ninterval = 2.0\n"
                                               "contact_threshold = 0.01\n[numerics]\ndt = 2e-5\n[output]\nthreads = 2\n"
@@ -74,6 +78,7 @@ def test_a_sectioned_toml_loads(tmp_path):
     assert cfg.contact_threshold == 0.01
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("text,parameter,message", [
     ("[physics]\nthreads = 2\n", "threads", "belongs under [output], not [physics] in"),
     ("[numerics]\ntheta = 22\n", "theta", "belongs under [physics], not [numerics] in"),
@@ -90,6 +95,7 @@ def test_a_misplaced_or_repeated_key_is_refused_with_its_name(text, parameter, m
     assert len(str(exc.value).splitlines()) == 1
 
 
+@pytest.mark.unit
 def test_run_table_merges_like_the_run_table():
     assert run_table({"seed": 2, "output": {"threads": 2}, "run": {"mu": 0.5}}) == {"seed": 2, "threads": 2, "mu": 0.5}
 
