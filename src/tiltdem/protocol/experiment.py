@@ -18,6 +18,7 @@ from typing import Any, Callable, Iterator
 from .. import __version__
 from ..config import RunConfig
 from ..errors import ConfigError
+from ..numerics import engine_fingerprint
 from ..storage.checkpoint import read_checkpoint
 from ..storage.output import RunWriter
 from .observers import Observer, Observers, Progress, Snapshots, standard_observers
@@ -136,7 +137,7 @@ class Experiment:
         """The run folder's summary.json, extractions.csv and run.h5: new, or a resumed run's cut back
         to its checkpoint."""
         cfg = self.cfg
-        header = (cfg.model_dump_json(), cfg.config_hash(), __version__)
+        header = (cfg.model_dump_json(), cfg.config_hash(), __version__, engine_fingerprint())
         if self.resumed is None:
             return RunWriter(out, *header)
         # frames are written at an avalanche: those of one before the checkpoint are final
@@ -188,19 +189,20 @@ class Experiment:
                overrides: dict[str, Any] | None = None) -> "Experiment":
         """An experiment set to continue the interrupted run in ``folder`` from its last checkpoint, bit
         for bit. ``config_file`` (TOML) and ``overrides`` (RunConfig fields; None: not given) may be
-        given, and must leave the run's config as it was. Refuses with a one-line ``ConfigError``
+        given, and may change only the fields that do not change the results (``threads``, the output
+        cadences: the same ``config_hash``); the rest of the run uses them. Refuses with a one-line ``ConfigError``
         (``storage.checkpoint.CheckpointError`` for the checkpoint) of the parameter ``resume``: a folder
-        missing, not a run, completed or without checkpoint; another config or tiltdem version; damage."""
+        missing, not a run, completed or without checkpoint; another config or engine; damage."""
         folder = Path(folder)
         check_resumable(folder)
         try:
             config = resume_config(folder, config_file, overrides)
             scene_state, meta, recent, frames = read_checkpoint(folder)
             checkpoint_version(meta, folder)
-            stored = checkpoint_config(meta, folder, config)
+            config = checkpoint_config(meta, folder, config)
         except (OSError, KeyError) as exc:
             raise ConfigError("resume", f"{folder}: not a readable run folder ({exc})") from None
-        exp = cls(stored)
+        exp = cls(config)
         exp.scene.load_state(scene_state)
         exp.protocol.load_state(meta)
         exp.clock.wall_before = float(meta["wall_time"])

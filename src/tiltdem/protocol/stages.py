@@ -89,7 +89,7 @@ class Protocol:
         sc = self.scene
         n0 = sc.n_spheres
         self.advance(cfg.settle_time, "settle", 0)
-        z, _, _ = scene_fields(sc, cfg.contact_threshold)
+        z, _, _ = scene_fields(sc, cfg.contact_threshold * cfg.diameter)
         inside = self.inside_ids()
         self.z_settle = float(z[inside].mean()) if inside.size else math.nan
         self.n_out_settle = int((sc.removed_reason == L.MIGRATED).sum())
@@ -194,7 +194,7 @@ class Protocol:
         """The table row of extraction n (``storage.output.COLUMNS``) and the fields it was measured
         from: (z_i, E_i [J]) of every sphere, by id."""
         sc = self.scene
-        z, e, _ = scene_fields(sc, self.cfg.contact_threshold)
+        z, e, _ = scene_fields(sc, self.cfg.contact_threshold * self.cfg.diameter)
         inside = self.inside_ids()
         migrated = (sc.removed_reason == L.MIGRATED) & (sc.removed_step > step_start) & (sc.removed_step <= sc.step)
         n_out = int(migrated.sum())
@@ -250,7 +250,10 @@ class Protocol:
                 "n_out_settle": self.n_out_settle, "order_pos": self.order_pos}
 
     def load_state(self, meta: dict[str, Any]) -> None:
-        """Continue from a checkpoint's ``state()``."""
+        """Continue from a checkpoint's ``state()`` (after the scene's ``load_state``)."""
+        # the trace buffer as this config sizes it (a resume may change frame_interval); a checkpoint
+        # is taken after a stage's end, which empties the buffer, so nothing is lost
+        self.scene.enable_trace(self.cadence.trace, self.cadence.chunk // self.cadence.trace + 2)
         self.rng.bit_generator.state = meta["rng"]
         self.rows = list(meta["rows"])
         self.z_settle = meta["z_settle"]
