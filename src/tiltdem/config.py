@@ -90,8 +90,8 @@ class RunConfig(BaseModel):
     # --- numerics
     dt: float = Field(4.0e-5, gt=0.0, description="time step; at most 0.2 pi / omega_max [s]",
                       json_schema_extra=_in("numerics"))
-    skin: float = Field(0.1, gt=0.0, le=2.0, description="Verlet skin of the neighbour lists (it changes the last bits: "
-                        "when the lists are rebuilt, the order of the force sums) [d]", json_schema_extra=_in("numerics"))
+    skin: float = Field(0.1, gt=0.0, le=2.0, description="Verlet skin of the neighbour lists (when they are rebuilt; kept in "
+                        "the identity, see below) [d]", json_schema_extra=_in("numerics"))
     vmax: float = Field(50.0, gt=0.0, description="speed above which the run stops as unstable [m/s]",
                         json_schema_extra=_in("numerics"))
 
