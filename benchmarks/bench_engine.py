@@ -30,11 +30,15 @@ HERE = Path(__file__).resolve().parent
 
 def tiltdem_rate(scale: int, settle_steps: int, steps: int) -> float:
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    from tiltdem import numerics
     from tiltdem.config import RunConfig
-    from tiltdem.numerics import prepare_kernels
-    from tiltdem.protocol.experiment import build_scene
 
-    prepare_kernels()  # before the first kernel call (numerics)
+    try:
+        from tiltdem.protocol.setup import build_scene
+    except ImportError:  # a tiltdem before the protocol's split (--against an older tree)
+        from tiltdem.protocol.experiment import build_scene
+    if hasattr(numerics, "prepare_kernels"):  # older trees prepared them at import
+        numerics.prepare_kernels()  # before the first kernel call (numerics)
     cfg = RunConfig.build(scale=scale)
     scene, _ = build_scene(cfg)
     scene.run(steps=settle_steps)
