@@ -333,6 +333,34 @@ def fields_in(section: str) -> tuple[str, ...]:
 
 RESULT_FIELDS = tuple(name for name in RunConfig.model_fields if changes_results(name))
 
+# The fields that enter the initial stages (settle, shake, rest) and what a run folder holds at their
+# end, the n = 0 checkpoint (``protocol.initial_states``): the system, its contact law and the
+# numerics (all of physics and numerics), the stages' own times and shake, ``contact_threshold`` (z of
+# the n = 0 row and of the settled pile), ``avalanche_threshold`` (whether n = 0 is an instant
+# avalanche: its snapshot's reason, its frames written), ``energy_balance`` (table and trace columns),
+# and what sets the stages' trace and collapse frames: ``trace_interval``, ``frame_interval``,
+# ``collapse_intervals``, and ``adaptive_interval`` with ``rest_check_every`` (the adaptive interval's
+# chunk, on which frames are taken, also in the stages). Every other field acts only after n = 0
+# (``AFTER_STAGE_FIELDS``; a test checks that every field is in one of the two): the seed and the
+# extraction order (the RNG is first drawn from at extraction 1), the interval and the adaptive rest
+# criteria (the stages are never adaptive), the extraction speed, when to stop (max_extractions,
+# stop_after_avalanche: decided from the n = 0 row, not in it), threads (the same bits) and the
+# cadences of checkpoints and snapshots (the n = 0 snapshot is always kept, none is held before it).
+STAGE_FIELDS = (*(name for name in RunConfig.model_fields if section_of(name) in ("physics", "numerics")),
+                "settle_time", "shake_time", "shake_velocity", "shake_period", "rest_time", "contact_threshold",
+                "avalanche_threshold", "energy_balance", "trace_interval", "frame_interval", "collapse_intervals",
+                "adaptive_interval", "rest_check_every")
+AFTER_STAGE_FIELDS = ("interval", "rest_min_time", "rest_window", "rest_speed", "rest_kinetic_energy",
+                      "extraction_speed", "max_extractions", "stop_after_avalanche", "seed", "extraction_order",
+                      "extraction_order_missing", "threads", "checkpoint_every", "snapshot_every",
+                      "snapshots_before_avalanche")
+
+
+def stage_values(cfg: RunConfig) -> dict[str, Any]:
+    """The values of ``STAGE_FIELDS`` in ``cfg`` (JSON values): what its initial state depends on."""
+    values = cfg.model_dump(mode="json")
+    return {name: values[name] for name in STAGE_FIELDS}
+
 SWEEP_TABLES = ("sweep", "grid", "points", "base")
 
 

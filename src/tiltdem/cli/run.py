@@ -84,6 +84,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", default=None,
                    help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed}, then -adaptive and a "
                         "short hash of any other parameter that is not the default); must not hold a run already")
+    r.add_argument("--initial-state", metavar="DIR", default=None,
+                   help="start from the initial state (after settle, shake and rest) stored in DIR for this run's "
+                        "stage parameters, the same bits as computing it; if DIR has none, compute the stages and "
+                        "store them there for the next seeds (default: off, every run computes its stages)")
     r.add_argument("--force", action="store_true", help="replace the run in --out (its whole folder is deleted first)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(handler=cmd_run)
@@ -107,13 +111,16 @@ def _experiment(args: argparse.Namespace):
     from pathlib import Path
 
     from ..protocol.experiment import Experiment
+    from ..protocol.initial_states import InitialStates
     from ..protocol.runfolder import new_run
 
     overrides = _overrides(args)
     if not args.resume:
         cfg, out = new_run(args.config, overrides, args.out, args.force)
-        return out, Experiment(cfg)
+        return out, Experiment(cfg, InitialStates(args.initial_state) if args.initial_state else None)
     out = Path(args.resume)
+    if args.initial_state:
+        raise ConfigError("initial_state", "--resume continues from the run's own checkpoint; drop --initial-state")
     if args.out and Path(args.out) != out:
         raise ConfigError("out", "--resume continues the run in its own folder; drop --out")
     if args.force:
@@ -137,7 +144,10 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, "
           f"{'extraction order from file' if cfg.extraction_order is not None else f'seed = {cfg.seed}'}"
           f"{', adaptive interval' if cfg.adaptive_interval else ''} -> {out}")
-    if exp.resumed is not None:
+    if exp.from_store is not None:
+        print(f"initial state {exp.initial_state} from {exp.from_store.folder.parent} (t = {exp.scene.time:.1f} s): "
+              "the stages are not computed again")
+    elif exp.resumed is not None:
         print(f"resuming after extraction {exp.resumed_after} (t = {exp.scene.time:.1f} s)")
     for text in exp.warnings:
         warn(text)

@@ -4,11 +4,15 @@
 the protocol (docs/physics.md, "Protocol") and writes the run folder ``out`` through its observers;
 ``Experiment.resume(folder)`` continues an interrupted run from its checkpoint, bit for bit. A new
 output is an observer (``observers.Observer``) given to ``observe``; the protocol does not change.
+``Experiment(config, initial_state=InitialStates(folder))`` starts from the stored initial state of
+its stage fields when there is one (``initial_states``: the stages are not computed again; the same
+bits), and otherwise computes the stages and stores them for the other seeds.
 """
 
 from __future__ import annotations
 
 import contextlib
+import shutil
 import time as wallclock
 import warnings
 from dataclasses import dataclass, field
@@ -20,8 +24,9 @@ from ..config import RunConfig
 from ..errors import ConfigError
 from ..numerics import engine_fingerprint
 from ..storage.checkpoint import read_checkpoint
-from ..storage.output import RunWriter
-from .observers import Observer, Observers, Progress, Snapshots, standard_observers
+from ..storage.output import RunWriter, check_writable
+from .initial_states import InitialStates, StoredState, StoreInitialState
+from .observers import Checkpoints, Observer, Observers, Progress, RunLog, Snapshots, standard_observers
 from .runfolder import check_resumable, checkpoint_config, checkpoint_identity, checkpoint_version, resume_config
 from .setup import build_scene, config_warnings, warm_up_kernels
 from .stages import Protocol
@@ -59,15 +64,35 @@ class Clock:
 class Experiment:
     """One run of the extraction protocol for a ``RunConfig``, recorded by its observers."""
 
-    def __init__(self, config: RunConfig):
+    def __init__(self, config: RunConfig, initial_state: InitialStates | None = None):
         self.cfg = config
         self.scene, fence = build_scene(config)
-        self.observers = Observers(self, standard_observers(config))
+        observers = standard_observers(config)
+        if initial_state is not None:  # stores the stages if this run computes them; before the checkpoints
+            at = next(k for k, o in enumerate(observers) if isinstance(o, Checkpoints))
+            observers.insert(at, StoreInitialState(initial_state))
+        self.observers = Observers(self, observers)
         self.protocol = Protocol(config, self.scene, fence, self.observers)
         self.files: RunWriter | None = None  # the run folder, while ``run(out)`` writes it
         self.clock = Clock()
         self.resumed: dict[str, Any] | None = None  # the checkpoint a resumed run continues from
         self.warnings: list[str] = config_warnings(config)  # said before the run; they go into run.log
+        self.initial_state: str | None = None  # the key of the stored initial state this run started from
+        self.from_store: StoredState | None = None  # that state (a run started from it, not a resumed one)
+        if initial_state is not None and (stored := initial_state.get(config)) is not None:
+            self._start_from(stored)
+
+    def _start_from(self, stored: StoredState) -> None:
+        """Continue after the stored stages as a resume continues after a checkpoint, with this run's
+        own config and its RNG as its seed makes it (the stages drew nothing from it)."""
+        self.scene.load_state(stored.scene)
+        meta = {**stored.meta, "rng": self.protocol.rng.bit_generator.state}
+        self.protocol.load_state(meta)
+        self.resumed = {**meta, "recent": stored.recent, "frames": stored.frames}
+        for o in self.observers:
+            o.restore(self.resumed)
+        self.initial_state = stored.key
+        self.from_store = stored
 
     @property
     def rows(self) -> list[dict[str, Any]]:
@@ -81,8 +106,10 @@ class Experiment:
 
     @property
     def resumes(self) -> int:
-        """How many times this run was resumed."""
-        return 0 if self.resumed is None else int(self.resumed.get("resumes", 0)) + 1
+        """How many times this run was resumed (a start from a stored initial state is no resume)."""
+        if self.resumed is None or self.from_store is not None:
+            return 0
+        return int(self.resumed.get("resumes", 0)) + 1
 
     def observe(self, observer: Observer) -> Observer:
         """Add an observer (told after those already there); it takes its part of a resumed run's checkpoint."""
@@ -124,6 +151,8 @@ class Experiment:
                          "the disk cache)")
                 self.clock.start = wallclock.perf_counter()
                 self.observers.ready()
+                if self.from_store is not None:
+                    self._log_stored_stages()
                 self.protocol.run(after=self.resumed_after)
         except KeyboardInterrupt:
             self._finish("interrupted", None)
@@ -140,10 +169,27 @@ class Experiment:
         header = (cfg.model_dump_json(), cfg.config_hash(), __version__, engine_fingerprint())
         if self.resumed is None:
             return RunWriter(out, *header)
+        if self.from_store is not None:  # a new folder, with the stored run file so far
+            check_writable(out)
+            shutil.copyfile(self.from_store.folder / "run.h5", out / "run.h5")
         # frames are written at an avalanche: those of one before the checkpoint are final
         avalanches = [r["step"] for r in self.rows if r["r"] > cfg.avalanche_threshold]
         return RunWriter.reopen(out, len(self.rows), self.scene.time, fallback={"header": header, "rows": self.rows},
                                 frames_until_step=avalanches[-1] if avalanches else -1)
+
+    def _log_stored_stages(self) -> None:
+        """run.log of a run started from a stored initial state: where it came from, the stored
+        stages' own lines, and a checkpoint at n = 0 of this run (as one that computed its stages)."""
+        info = self.from_store.info
+        self.log(f"initial state {self.initial_state} shared from {self.from_store.folder.parent}: the stages were "
+                 f"computed once, by seed {info['computed_by']['seed']} ({info['stages_wall_time']:.1f} s), not again; "
+                 "their log:")
+        runlog = self.observers.find(RunLog)
+        if runlog is not None and runlog.file is not None:
+            runlog.file.append(self.from_store.stages_log)
+        checkpoints = self.observers.find(Checkpoints)
+        if checkpoints is not None:
+            checkpoints.after_row(self, 0)
 
     @contextlib.contextmanager
     def _warnings_logged(self) -> Iterator[None]:
@@ -166,6 +212,7 @@ class Experiment:
             self.clock.compiling = False
         times = {"wall_time": self.clock.wall(), "compile_time": self.clock.compile_total(), "resumes": self.resumes}
         summary = summarize(self.protocol, status, error, times)
+        summary["initial_state"] = self.initial_state  # None: this run computed its stages
         for o in self.observers:
             summary.update(o.summary_fields())
         if self.files is not None:
@@ -179,7 +226,8 @@ class Experiment:
         """The checkpoint after extraction n, less the scene's arrays: who wrote it, the protocol's
         state, the times so far, and every observer's part."""
         meta = {**checkpoint_identity(self.cfg), "n": n, "step": self.scene.step, **self.protocol.state(),
-                "wall_time": self.clock.wall(), "resumes": self.resumes, "compile_time": self.clock.compile_total()}
+                "wall_time": self.clock.wall(), "resumes": self.resumes, "compile_time": self.clock.compile_total(),
+                "initial_state": self.initial_state}
         for o in self.observers:
             meta.update(o.checkpoint())
         return meta
@@ -208,12 +256,15 @@ class Experiment:
         exp.clock.wall_before = float(meta["wall_time"])
         exp.clock.compile_before = float(meta.get("compile_time", 0.0))
         exp.resumed = {**meta, "recent": recent, "frames": frames}
+        exp.initial_state = meta.get("initial_state")
         for o in exp.observers:
             o.restore(exp.resumed)
         return exp
 
 
 def run_experiment(config: RunConfig, out: str | Path | None = None,
-                   progress: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
-    """Run the protocol for ``config``; write the run folder ``out`` if given."""
-    return Experiment(config).run(out, progress)
+                   progress: Callable[[dict[str, Any]], None] | None = None,
+                   initial_state: InitialStates | None = None) -> RunResult:
+    """Run the protocol for ``config``; write the run folder ``out`` if given; ``initial_state``: the
+    store of initial states to start from or to fill."""
+    return Experiment(config, initial_state).run(out, progress)

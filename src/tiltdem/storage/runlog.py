@@ -29,5 +29,10 @@ class RunLog:
             self._file.write(f"{stamp}  {sim}  {line}\n" if k == 0 else f"{' ' * len(stamp)}  {' ' * 15}  {line}\n")
         self._file.flush()
 
+    def append(self, lines: str) -> None:
+        """Lines as they are (already stamped: another run's log), flushed at once."""
+        self._file.write(lines if not lines or lines.endswith("\n") else lines + "\n")
+        self._file.flush()
+
     def close(self) -> None:
         self._file.close()

@@ -42,8 +42,9 @@ class RunLog(Observer):
     def open(self, exp) -> None:
         if exp.files is None:
             return
-        self.file = RunLogFile(exp.files.folder, append=exp.resumed is not None)
-        if exp.resumed is not None:
+        resuming = exp.resumed is not None and exp.from_store is None  # not a start from a stored initial state
+        self.file = RunLogFile(exp.files.folder, append=resuming)
+        if resuming:
             was = exp.resumed["config"]  # the checkpoint's; a resume may change the fields that do not change the results
             changed = "".join(f"; {k} = {v} (was {was.get(k)})" for k, v in exp.cfg.model_dump(mode="json").items()
                               if v != was.get(k))
