@@ -132,6 +132,27 @@ def test_tiny_sweep_on_a_local_two_worker_cluster(reference):
     assert (reference["folder"] / "sweep.toml").read_text() == reference["toml"].read_text()
 
 
+def test_the_seeds_of_a_point_share_its_initial_state(reference):
+    """One stored initial state per point (theta), in the sweep folder; the first run of each point
+    was submitted first, so that the others could start from it: each run records the state it
+    started from (None: it computed its stages), and every seed of a point has the same n = 0 row."""
+    from tiltdem.protocol.initial_states import initial_state_key
+
+    folder = reference["folder"]
+    df = Catalog(folder).frame()
+    keys = {initial_state_key(RunConfig(**json.loads(c))) for c in df["config"]}
+    assert len(keys) == len(THETAS)
+    assert sorted(p.name for p in (folder / "initial-states").iterdir()) == sorted(keys)
+    shared = df["initial_state"].dropna()
+    assert len(shared) >= len(df) - 2 * len(THETAS)  # at most the two first runs computed a point's stages
+    for row in df.to_dict("records"):
+        started_from = None if pd.isna(row["initial_state"]) else row["initial_state"]
+        assert started_from in (None, initial_state_key(RunConfig(**json.loads(row["config"]))))
+        assert json.loads(row["summary"])["initial_state"] == started_from
+    for _, point in df.groupby("theta"):
+        assert point["z0"].nunique(dropna=False) == 1 and point["N_out0"].nunique() == 1
+
+
 def test_the_same_sweep_again_does_no_work(reference):
     folder = reference["folder"]
     stamps = {p: p.stat().st_mtime_ns for p in (folder / "runs").glob("*/summary.json")}

@@ -10,7 +10,9 @@ interval lasts about ``rest_min_time`` + 0.15 s (measured with rest_min_time = 0
 quiet interval at 90 spheres, 0.46 s at 846), but the avalanche's runs to the cap (``interval``).
 ``rate`` is the single-core speed of this build,
 about 9e6 particle-steps/s for N0 >= 372 and 6e6 for N0 = 90 on our 2-core development machine
-(README, docs/performance.md): rate(N0) = 9.5e6 N0 / (N0 + 45).
+(README, docs/performance.md): rate(N0) = 9.5e6 N0 / (N0 + 45). A sweep computes the stages once
+per initial state (the seeds of a point share them: ``protocol.initial_states``), so
+``sweep_seconds`` counts them once per key.
 """
 
 from __future__ import annotations
@@ -37,8 +39,13 @@ def expected_extractions(cfg: RunConfig) -> int:
     return n
 
 
+def stage_seconds(cfg: RunConfig) -> float:
+    """Estimated wall time [s] of the stages (settle, shake, rest) on one core."""
+    return (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * cfg.n0 / rate(cfg.n0)
+
+
 def run_seconds(cfg: RunConfig) -> float:
-    """Estimated wall time [s] of one run on one core."""
+    """Estimated wall time [s] of one run on one core, its stages computed."""
     n0 = cfg.n0
     stages = (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * n0
     n = expected_extractions(cfg)
@@ -52,7 +59,16 @@ def run_seconds(cfg: RunConfig) -> float:
 
 
 def sweep_seconds(runs) -> float:
-    return sum(run_seconds(c) for c in runs)
+    """Estimated one-core wall time [s] of ``runs``, the stages of each initial state computed once."""
+    from ..protocol.initial_states import initial_state_key
+
+    seen: set[str] = set()
+    total = 0.0
+    for c in runs:
+        key = initial_state_key(c)
+        total += run_seconds(c) - (stage_seconds(c) if key in seen else 0.0)
+        seen.add(key)
+    return total
 
 
 def human(seconds: float) -> str:

@@ -6,6 +6,8 @@ key is therefore always a finished run
 (``summary.json`` with ``status = "completed"``); a killed or failed attempt leaves only a
 ``.partial-*`` folder, which the next sweep clears. The token is fresh for every attempt, so a
 stray attempt (a worker still busy after its client was killed) never writes into another's folder.
+Every run starts from the initial state of its point stored in ``<sweep>/initial-states``
+(``protocol.initial_states``; ``INITIAL_STATES``), and the first of a point to run stores it there.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 from .keys import key_of_config, run_key
 
 PARTIAL = ".partial-"
+INITIAL_STATES = "initial-states"  # the sweep folder's store of initial states, next to runs/
 
 
 def _one_thread() -> None:
@@ -60,6 +63,7 @@ def execute_run(config_json: str, runs_dir: str, key: str) -> dict[str, Any]:
     Raises whatever the run raises (the client records it as a failure)."""
     from ..config import RunConfig
     from ..protocol.experiment import run_experiment
+    from ..protocol.initial_states import InitialStates
 
     _one_thread()
     started = time.time()
@@ -71,7 +75,7 @@ def execute_run(config_json: str, runs_dir: str, key: str) -> dict[str, Any]:
     summary = read_completed(final, key)
     if summary is None:
         partial = runs / f"{key}{PARTIAL}{uuid.uuid4().hex[:8]}"
-        result = run_experiment(cfg, out=partial)
+        result = run_experiment(cfg, out=partial, initial_state=InitialStates(runs.parent / INITIAL_STATES))
         summary = result.summary
         if summary.get("status") != "completed":  # pragma: no cover - run_experiment raises instead
             raise RuntimeError(f"run ended with status {summary.get('status')!r}")

@@ -28,7 +28,7 @@ from ..errors import ConfigError
 from ..storage.output import deferred_interrupt
 from .catalog import Catalog
 from .keys import run_key
-from .runner import PARTIAL, execute_run
+from .runner import INITIAL_STATES, PARTIAL, execute_run
 from .spec import Sweep, load_sweep
 
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -80,7 +80,7 @@ class _Lock:
 
 def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     """Create the sweep folder, write sweep.toml, add the runs to the catalog, reconcile with the folders
-    and clear stale partial run folders."""
+    and clear stale partial run folders and half-written initial states."""
     runs_dir = folder / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     if sweep.source:
@@ -91,6 +91,8 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     for p in runs_dir.iterdir():
         if PARTIAL in p.name:
             shutil.rmtree(p, ignore_errors=True)
+    for p in (folder / INITIAL_STATES).glob(".*.tmp-*"):  # an entry a killed worker was writing
+        shutil.rmtree(p, ignore_errors=True)
     return catalog, runs_dir, fixed
 
 
@@ -98,12 +100,23 @@ ORDERS = ("cheap", "long", "file")
 
 
 def _ordered(todo: list[str], configs: dict, order: str) -> list[str]:
+    """``todo`` in ``order``, then the first run of every point (initial state) moved to the front, so
+    that the other seeds of a point start from the stages it stores (``protocol.initial_states``)."""
+    from ..protocol.initial_states import initial_state_key
     from .estimate import run_seconds
 
-    if order == "file":
-        return todo
-    cost = {h: run_seconds(configs[h]) for h in todo}
-    return sorted(todo, key=lambda h: cost[h], reverse=(order == "long"))  # stable: file order among equals
+    if order != "file":
+        cost = {h: run_seconds(configs[h]) for h in todo}
+        todo = sorted(todo, key=lambda h: cost[h], reverse=(order == "long"))  # stable: file order among equals
+    seen: set[str] = set()
+    first = []
+    for h in todo:
+        key = initial_state_key(configs[h])
+        if key not in seen:
+            seen.add(key)
+            first.append(h)
+    chosen = set(first)
+    return first + [h for h in todo if h not in chosen]
 
 
 def _local_cluster(workers: int | None):
