@@ -430,15 +430,23 @@ def test_a_sweep_that_only_changes_threads_finds_its_finished_runs(reference, tm
 
 @pytest.mark.unit
 def test_an_older_catalog_gets_the_new_columns(tmp_path):
-    """A catalog written before stopped_by (and the largest migration) existed opens with them added."""
-    Catalog(tmp_path).close()
+    """A catalog written before stopped_by (and the largest migration, the resume count) existed opens
+    with them added, filled from the stored summaries of its done runs."""
+    cfg = RunConfig.build(scale=1)
+    cat = Catalog(tmp_path)
+    cat.add([cfg])
+    cat.mark_done(run_key(cfg), {"stopped_by": "avalanche", "resumes": 2}, tmp_path / "runs" / run_key(cfg))
+    cat.close()
+    new = ("stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time", "resumes")
     with sqlite3.connect(tmp_path / "catalog.sqlite") as con:
-        for column in ("stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time"):
+        for column in new:
             con.execute(f'ALTER TABLE runs DROP COLUMN "{column}"')
     cat = Catalog(tmp_path)
     columns = {row[1] for row in cat.db.execute("PRAGMA table_info(runs)")}
+    row = cat.row(run_key(cfg))
     cat.close()
-    assert {"stopped_by", "n_at_r_m", "N_out_at_r_m", "compile_time"} <= columns
+    assert set(new) <= columns
+    assert (row["resumes"], row["stopped_by"], row["compile_time"]) == (2, "avalanche", None)
 
 
 @pytest.mark.unit
@@ -453,3 +461,145 @@ def test_the_estimate_knows_the_adaptive_interval():
         simulated = run_seconds(cfg) * rate(cfg.n0) / cfg.n0 * cfg.dt  # sphere-weighted: a little below
         assert 0.7 * measured < simulated < 1.3 * measured, (scale, simulated)
         assert run_seconds(cfg) < 0.4 * run_seconds(RunConfig(scale=scale))
+
+
+# ---------------------------------------------------------------------- interrupted runs continue from their checkpoints
+# like TINY, checkpointing after every extraction; a sweep's config may differ in it (it does not change the results)
+RESUMED = {**TINY, "theta": 20.0, "seed": 1, "max_extractions": 4, "checkpoint_every": 1}
+SAME_RESULTS_EXCEPT = ("wall_time", "compile_time", "resumes", "checkpoints", "checkpoint_time", "config")
+
+
+class Stop(Exception):
+    pass
+
+
+def _stop_at(n: int, after: float):
+    """A progress callback that raises Stop in the interval of extraction n (0: a stage before the first
+    extraction), once t > after [s]."""
+    def stop(info):
+        if info["n"] == n and (info["stage"] == "extract") == (n > 0) and info["t"] > after:
+            raise Stop()
+    return stop
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    """An uninterrupted run of RESUMED (as a sweep writes it), a partial folder of it killed in the
+    interval of extraction 3 (its last checkpoint after extraction 2), and one killed while settling."""
+    from tiltdem.protocol.experiment import Experiment
+    from tiltdem.sweeps.runner import execute_run
+
+    root = tmp_path_factory.mktemp("resume")
+    cfg = RunConfig.build(**RESUMED)
+    key = run_key(cfg)
+    ref = execute_run(cfg.model_dump_json(), str(root / "ref"), key)
+    cut = root / "cut"
+    with pytest.raises(Stop):  # interval 3 runs from t = 0.5 + 2 * 0.3 s
+        Experiment(cfg).run(cut, progress=_stop_at(3, 1.2))
+    early = root / "early"
+    with pytest.raises(Stop):
+        Experiment(cfg).run(early, progress=_stop_at(0, 0.1))
+    return {"cfg": cfg, "key": key, "ref": Path(ref["folder"]), "cut": cut, "early": early}
+
+
+def _same_results(a: Path, b: Path) -> None:
+    sa, sb = (json.loads((f / "summary.json").read_text()) for f in (a, b))
+    assert {k: v for k, v in sa.items() if k not in SAME_RESULTS_EXCEPT} == \
+        {k: v for k, v in sb.items() if k not in SAME_RESULTS_EXCEPT}
+    assert (a / "extractions.csv").read_text() == (b / "extractions.csv").read_text()
+
+
+def test_execute_run_resumes_an_interrupted_partial_bit_for_bit(interrupted, tmp_path, capsys):
+    import shutil
+
+    from tiltdem.storage.checkpoint import read_checkpoint_meta
+    from tiltdem.sweeps.runner import execute_run
+
+    key = interrupted["key"]
+    assert read_checkpoint_meta(interrupted["cut"])["n"] == 2
+    runs = tmp_path / "runs"
+    shutil.copytree(interrupted["cut"], runs / f"{key}.partial-x")
+    cfg = RunConfig.build(**{**RESUMED, "checkpoint_every": 2})  # the sweep's config: same key, another cadence
+    assert run_key(cfg) == key
+    res = execute_run(cfg.model_dump_json(), str(runs), key)
+    assert res["resumed_from"] == f"{key}.partial-x" and res["notes"] == []
+    final = runs / key
+    assert sorted(p.name for p in runs.iterdir()) == [key]  # the partial became the finished folder
+    assert not (final / "attempt.lock").exists() and not (final / "checkpoint.npz").exists()
+    summary = json.loads((final / "summary.json").read_text())
+    assert summary["resumes"] == res["summary"]["resumes"] == 1 and summary["config"]["checkpoint_every"] == 2
+    _same_results(interrupted["ref"], final)
+    assert "resumed after extraction 2 (resume 1)" in (final / "run.log").read_text()
+    # the catalog counts the resume, and `tiltdem catalog` shows it
+    cat = Catalog(tmp_path)
+    cat.add([cfg])
+    cat.mark_done(key, res["summary"], res["folder"])
+    assert cat.row(key)["resumes"] == 1
+    cat.close()
+    assert main(["catalog", str(tmp_path)]) == 0
+    header, row = capsys.readouterr().out.strip().splitlines()[-2:]
+    assert row.split()[header.split().index("resumes")] == "1"
+
+
+def test_a_partial_without_checkpoint_is_started_afresh_and_cleared(interrupted, tmp_path):
+    import shutil
+
+    from tiltdem.sweeps.runner import clear_partials, execute_run
+
+    key = interrupted["key"]
+    runs = tmp_path / "runs"
+    shutil.copytree(interrupted["early"], runs / f"{key}.partial-early")
+    res = execute_run(interrupted["cfg"].model_dump_json(), str(runs), key)
+    assert res["resumed_from"] is None and res["summary"]["resumes"] == 0
+    assert res["notes"] == [f"{key}.partial-early not resumed: no checkpoint; started afresh"]
+    assert f"warning: {res['notes'][0]}" in (runs / key / "run.log").read_text()
+    _same_results(interrupted["ref"], runs / key)
+    assert (runs / f"{key}.partial-early").exists()  # left to the next sweep's start, which clears it
+    assert clear_partials(runs) == {"kept": 0, "removed": 1}
+    assert sorted(p.name for p in runs.iterdir()) == [key]
+
+
+def test_partials_held_by_a_live_attempt_are_neither_claimed_nor_cleared(interrupted, tmp_path):
+    """At a sweep's start, of a run's partial folders: the one a live attempt holds (its lock) stays,
+    the resumable one furthest along stays, the others go; the next attempt continues the free one."""
+    import shutil
+
+    from tiltdem.sweeps.runner import clear_partials, execute_run, lock_attempt
+
+    key = interrupted["key"]
+    runs = tmp_path / "runs"
+    for name in ("live", "a", "b"):
+        shutil.copytree(interrupted["cut"], runs / f"{key}.partial-{name}")
+    shutil.copytree(interrupted["early"], runs / f"{key}.partial-early")
+    (runs / f"{key}.partial-empty").mkdir()
+    held = lock_attempt(runs / f"{key}.partial-live")
+    try:
+        assert lock_attempt(runs / f"{key}.partial-live") is None
+        assert clear_partials(runs) == {"kept": 2, "removed": 3}  # live; one of a, b (the same step)
+        left = sorted(p.name for p in runs.iterdir())
+        assert len(left) == 2 and f"{key}.partial-live" in left
+        res = execute_run(interrupted["cfg"].model_dump_json(), str(runs), key)
+        assert res["resumed_from"] in (f"{key}.partial-a", f"{key}.partial-b") and res["summary"]["resumes"] == 1
+        assert sorted(p.name for p in runs.iterdir()) == sorted([key, f"{key}.partial-live"])
+        _same_results(interrupted["ref"], runs / key)
+    finally:
+        held.close()
+    assert clear_partials(runs) == {"kept": 1, "removed": 0}  # free now, and resumable
+
+
+def test_a_sweep_resumes_the_partial_its_interrupted_run_left(interrupted, client, tmp_path):
+    """A run killed inside a sweep: the next `tiltdem sweep` keeps its partial folder and continues it."""
+    import shutil
+
+    toml = tiny_toml(tmp_path / "one.toml", name="one", points=[{"theta": 20.0, "max_extractions": 4}], seeds=[1])
+    (cfg,) = load_sweep(toml).runs
+    assert run_key(cfg) == interrupted["key"]  # the same run, checkpointed every 5 extractions
+    folder = tmp_path / "one"
+    shutil.copytree(interrupted["cut"], folder / "runs" / f"{interrupted['key']}.partial-killed")
+    said = []
+    r = run_sweep(toml, out=folder, client=client, progress=False, log=said.append)
+    assert r.counts["done"] == 1
+    assert any("1 partial run folder(s) kept to resume" in s for s in said)
+    assert any(f"resumed from {interrupted['key']}.partial-killed (resume 1)" in s for s in said)
+    assert Catalog(folder).row(interrupted["key"])["resumes"] == 1
+    _same_results(interrupted["ref"], folder / "runs" / interrupted["key"])

@@ -186,17 +186,18 @@ class Experiment:
 
     @classmethod
     def resume(cls, folder: str | Path, config_file: str | Path | None = None,
-               overrides: dict[str, Any] | None = None) -> "Experiment":
+               overrides: dict[str, Any] | None = None, config: RunConfig | None = None) -> "Experiment":
         """An experiment set to continue the interrupted run in ``folder`` from its last checkpoint, bit
         for bit. ``config_file`` (TOML) and ``overrides`` (RunConfig fields; None: not given) may be
         given, and may change only the fields that do not change the results (``threads``, the output
-        cadences: the same ``config_hash``); the rest of the run uses them. Refuses with a one-line ``ConfigError``
+        cadences: the same ``config_hash``); the rest of the run uses them; or the whole ``config`` to go
+        on with (instead of those two: a sweep's config, under the same rule). Refuses with a one-line ``ConfigError``
         (``storage.checkpoint.CheckpointError`` for the checkpoint) of the parameter ``resume``: a folder
         missing, not a run, completed or without checkpoint; another config or engine; damage."""
         folder = Path(folder)
         check_resumable(folder)
         try:
-            config = resume_config(folder, config_file, overrides)
+            config = config if config is not None else resume_config(folder, config_file, overrides)
             scene_state, meta, recent, frames = read_checkpoint(folder)
             checkpoint_version(meta, folder)
             config = checkpoint_config(meta, folder, config)

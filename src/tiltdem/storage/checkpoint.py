@@ -42,6 +42,19 @@ def has_checkpoint(folder: Path) -> bool:
     return (Path(folder) / NAME).exists()
 
 
+def read_checkpoint_meta(folder: Path) -> dict[str, Any]:
+    """The meta of ``folder/checkpoint.npz`` (who wrote it, its config, n and step) without its arrays."""
+    path = Path(folder) / NAME
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError) as exc:
+        raise CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads {FORMAT}")
+    return meta
+
+
 def _pack_states(prefix: str, states: list[dict[str, Any]], arrays: dict[str, np.ndarray]) -> list[dict]:
     meta = []
     for k, st in enumerate(states):

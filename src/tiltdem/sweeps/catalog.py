@@ -13,9 +13,10 @@
   any parameter can be queried, and ``config`` (its JSON);
 * the summary fields of a finished run: ``N0``, ``z0``, ``z_settle``, ``N_out0``, ``n_c``, ``n_s``,
   ``z_c``, ``r_m``, ``n_at_r_m``, ``N_out_at_r_m``, ``regime`` (NULL: undecided), ``stopped_by``,
-  ``n_extractions``, ``steps``, ``sim_time``, ``wall_time``, ``compile_time``, ``version``, ``engine``, and
-  ``summary`` (the whole summary.json). A catalog of an older tiltdem gets the new columns on opening
-  (NULL for its runs).
+  ``n_extractions``, ``steps``, ``sim_time``, ``wall_time``, ``compile_time``, ``version``, ``engine``,
+  ``resumes`` (how many times the run continued an interrupted attempt's checkpoint), and
+  ``summary`` (the whole summary.json). A catalog of an older tiltdem gets the new columns on opening,
+  filled from its runs' stored summaries (NULL where they lack the field).
 
 Only the sweep's client process writes it (a single writer, holding ``catalog.lock``); every change
 is one transaction, so a killed process leaves it consistent. ``Catalog(path).frame()`` gives it as a
@@ -42,7 +43,7 @@ RESULT_COLUMNS = {"N0": "INTEGER", "z0": "REAL", "z_settle": "REAL", "N_out0": "
                   "n_s": "INTEGER", "z_c": "REAL", "r_m": "REAL", "n_at_r_m": "INTEGER", "N_out_at_r_m": "INTEGER",
                   "regime": "TEXT", "stopped_by": "TEXT", "n_extractions": "INTEGER", "steps": "INTEGER",
                   "sim_time": "REAL", "wall_time": "REAL", "compile_time": "REAL", "version": "TEXT",
-                  "engine": "TEXT"}
+                  "engine": "TEXT", "resumes": "INTEGER"}
 BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "config_hash": "TEXT", "status": "TEXT NOT NULL",
                "attempts": "INTEGER NOT NULL DEFAULT 0", "error": "TEXT", "folder": "TEXT", "worker": "TEXT",
                "submitted": "REAL", "started": "REAL", "finished": "REAL"}
@@ -96,10 +97,20 @@ class Catalog:
         with self.db:
             self.db.execute(f"CREATE TABLE IF NOT EXISTS runs ({cols})")
             have = {r[1] for r in self.db.execute("PRAGMA table_info(runs)")}
-            for k, v in COLUMNS.items():  # a newer tiltdem with more fields: add their columns
-                if k not in have:
-                    self.db.execute(f'ALTER TABLE runs ADD COLUMN "{k}" {v.replace(" PRIMARY KEY", "")}')
+            added = [k for k in COLUMNS if k not in have]
+            for k in added:  # a newer tiltdem with more fields: add their columns
+                self.db.execute(f'ALTER TABLE runs ADD COLUMN "{k}" {COLUMNS[k].replace(" PRIMARY KEY", "")}')
+            self._fill_from_summaries([k for k in added if k in RESULT_COLUMNS])
             self.db.execute("CREATE INDEX IF NOT EXISTS runs_status ON runs(status)")
+
+    def _fill_from_summaries(self, columns: list[str]) -> None:
+        """New summary columns of done runs, from their stored summary.json (NULL where it lacks them)."""
+        if not columns:
+            return
+        for h, text in self.db.execute("SELECT hash, summary FROM runs WHERE summary IS NOT NULL").fetchall():
+            summary = json.loads(text)
+            sets = ", ".join(f'"{k}" = ?' for k in columns)
+            self.db.execute(f"UPDATE runs SET {sets} WHERE hash = ?", (*[summary.get(k) for k in columns], h))
 
     def _rekey(self) -> None:
         """Give every row the key of its stored config under this tiltdem (a catalog written by a
@@ -297,7 +308,7 @@ def open_frames(paths: Iterable[str | Path], status: str | None = "done"):
 
 # the columns ``tiltdem catalog`` shows (those the catalog has)
 SHOWN_COLUMNS = ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "z0", "n_c", "n_s", "z_c",
-                 "r_m", "regime", "stopped_by", "wall_time", "error")
+                 "r_m", "regime", "stopped_by", "wall_time", "resumes", "error")
 
 
 def status_counts(df) -> dict[str, int]:

@@ -15,7 +15,6 @@ import fcntl
 import importlib.util
 import logging
 import os
-import shutil
 import sys
 import time
 import traceback
@@ -28,7 +27,7 @@ from ..errors import ConfigError
 from ..storage.output import deferred_interrupt
 from .catalog import Catalog
 from .keys import run_key
-from .runner import PARTIAL, execute_run
+from .runner import PARTIAL, clear_partials, execute_run
 from .spec import Sweep, load_sweep
 
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -80,7 +79,7 @@ class _Lock:
 
 def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     """Create the sweep folder, write sweep.toml, add the runs to the catalog, reconcile with the folders
-    and clear stale partial run folders."""
+    and clear the partial run folders that cannot be resumed (``runner.clear_partials``)."""
     runs_dir = folder / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     if sweep.source:
@@ -88,9 +87,7 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     catalog = Catalog(folder)
     catalog.add(sweep.runs)
     fixed = catalog.reconcile(runs_dir)
-    for p in runs_dir.iterdir():
-        if PARTIAL in p.name:
-            shutil.rmtree(p, ignore_errors=True)
+    fixed["partials_kept"] = clear_partials(runs_dir)["kept"]
     return catalog, runs_dir, fixed
 
 
@@ -157,7 +154,8 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
             catalog.reset_failed([run_key(c) for c in sweep.runs])
         if any(fixed.values()):
             log(f"catalog: {fixed['reset']} interrupted run(s) back to pending, {fixed['adopted']} finished run(s) "
-                f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo")
+                f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo, "
+                f"{fixed['partials_kept']} partial run folder(s) kept to resume")
         wanted = {run_key(c): c for c in sweep.runs}
         status = {h: catalog.row(h) for h in wanted}
         todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order)
@@ -251,6 +249,7 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
         catalog.mark_submitted(h)
 
     running: set[str] = set()
+    leftover = {name for name in os.listdir(runs_dir) if PARTIAL in name}  # kept to resume: not started yet
     try:
         for h in todo:
             submit(h)
@@ -261,7 +260,7 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
             except TimeoutError:  # distributed's TimeoutError is the builtin one
                 done = set()
             # a run has started when its partial folder appears
-            started = {name.split(PARTIAL)[0] for name in os.listdir(runs_dir) if PARTIAL in name}
+            started = {name.split(PARTIAL)[0] for name in os.listdir(runs_dir) if PARTIAL in name and name not in leftover}
             for h in (started & set(futures.values())) - running:
                 catalog.mark_running(h)
                 running.add(h)
@@ -276,6 +275,8 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
                         catalog.mark_done(h, res["summary"], res["folder"], res.get("worker"), res.get("started"),
                                           res.get("finished"), attempts=attempts[h])
                         report.done += 1
+                        if res.get("resumed_from"):
+                            log(f"run {h} resumed from {res['resumed_from']} (resume {res['summary'].get('resumes')})")
                         eta.finished(h, res["summary"].get("wall_time"))
                         if bar:
                             bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
