@@ -603,3 +603,30 @@ def test_a_sweep_resumes_the_partial_its_interrupted_run_left(interrupted, clien
     assert any(f"resumed from {interrupted['key']}.partial-killed (resume 1)" in s for s in said)
     assert Catalog(folder).row(interrupted["key"])["resumes"] == 1
     _same_results(interrupted["ref"], folder / "runs" / interrupted["key"])
+
+
+def test_a_partial_whose_checkpoint_fails_to_resume_is_removed_and_the_run_started_afresh(interrupted, tmp_path):
+    """A checkpoint whose meta looks right (engine, config) but that Experiment.resume refuses (here its
+    config does not match its hash): the attempt that took it removes it and starts afresh."""
+    import shutil
+
+    import numpy as np
+
+    from tiltdem.sweeps.runner import execute_run
+
+    key = interrupted["key"]
+    bad = tmp_path / "runs" / f"{key}.partial-bad"
+    shutil.copytree(interrupted["cut"], bad)
+    with np.load(bad / "checkpoint.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    meta = json.loads(str(arrays["meta"]))
+    arrays["meta"] = np.array(json.dumps({**meta, "config_hash": "0" * 16}))
+    with open(bad / "checkpoint.npz", "wb") as f:
+        np.savez(f, **arrays)
+    res = execute_run(interrupted["cfg"].model_dump_json(), str(tmp_path / "runs"), key)
+    assert res["resumed_from"] is None and res["summary"]["resumes"] == 0
+    (note,) = res["notes"]
+    assert note.startswith(f"{key}.partial-bad not resumed, removed: ") and "does not match its hash" in note
+    assert note.endswith("; started afresh") and "\n" not in note
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [key]
+    _same_results(interrupted["ref"], tmp_path / "runs" / key)

@@ -155,14 +155,13 @@ def claim_partial(cfg, runs: Path, key: str, partial: Path):
             continue
         try:
             exp = Experiment.resume(folder, config=cfg)
-        except ConfigError as exc:  # damaged beyond its meta: ours now, and of no use to anyone
+            os.rename(folder, partial)  # ours now: under this attempt's token
+        except ConfigError as exc:  # damaged beyond its meta: we hold it, and it is of no use to anyone
             notes.append(f"{folder.name} not resumed, removed: {exc}")
             shutil.rmtree(folder, ignore_errors=True)
             lock.close()
             continue
-        try:
-            os.rename(folder, partial)
-        except OSError:
+        except BaseException:
             lock.close()
             raise
         return (lock, exp, folder.name), notes
