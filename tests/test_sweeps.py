@@ -651,3 +651,48 @@ def test_a_partial_whose_checkpoint_fails_to_resume_is_removed_and_the_run_start
     assert note.endswith("; started afresh") and "\n" not in note
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [key]
     _same_results(interrupted["ref"], tmp_path / "runs" / key)
+
+
+def test_a_partial_whose_scene_state_fails_to_load_is_removed_and_the_run_started_afresh(interrupted, tmp_path):
+    """A checkpoint whose meta is right but whose scene state the scene refuses (an array missing:
+    a ValueError, not a ConfigError) is removed like any unusable one, not retried for ever."""
+    import shutil
+
+    import numpy as np
+
+    from tiltdem.sweeps.runner import execute_run
+
+    key = interrupted["key"]
+    bad = tmp_path / "runs" / f"{key}.partial-bad"
+    shutil.copytree(interrupted["cut"], bad)
+    with np.load(bad / "checkpoint.npz") as data:
+        arrays = {k: data[k] for k in data.files if k != "scene__spheres.vel"}
+    with open(bad / "checkpoint.npz", "wb") as f:
+        np.savez(f, **arrays)
+    res = execute_run(interrupted["cfg"].model_dump_json(), str(tmp_path / "runs"), key)
+    assert res["resumed_from"] is None and res["summary"]["resumes"] == 0
+    (note,) = res["notes"]
+    assert note.startswith(f"{key}.partial-bad not resumed, removed: ") and "spheres.vel" in note
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [key]
+    _same_results(interrupted["ref"], tmp_path / "runs" / key)
+
+
+@pytest.mark.parametrize("by", ["execute_run", "clear_partials"])
+def test_a_completed_partial_left_unrenamed_is_kept_not_run_again(interrupted, tmp_path, by):
+    """A worker killed between its run's completion and the rename leaves a completed partial: it is
+    renamed into place (by the next attempt, or when a sweep starts), never deleted and run again."""
+    import shutil
+
+    from tiltdem.sweeps.runner import clear_partials, execute_run
+
+    key = interrupted["key"]
+    runs = tmp_path / "runs"
+    shutil.copytree(interrupted["ref"], runs / f"{key}.partial-done")
+    before = json.loads((interrupted["ref"] / "summary.json").read_text())
+    if by == "execute_run":
+        res = execute_run(interrupted["cfg"].model_dump_json(), str(runs), key)
+        assert res["summary"] == before and res["notes"] == ["a completed attempt that was not renamed: kept"]
+    else:
+        assert clear_partials(runs) == {"kept": 1, "removed": 0}
+    assert sorted(p.name for p in runs.iterdir()) == [key]
+    assert json.loads((runs / key / "summary.json").read_text()) == before  # the same run, not a new one

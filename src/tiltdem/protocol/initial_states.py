@@ -124,7 +124,7 @@ class InitialStates:
                 "stages_wall_time": exp.clock.wall(), "steps": exp.scene.step,
                 "created": datetime.datetime.now().astimezone().isoformat(timespec="seconds")})
             os.rename(tmp, final)
-        except OSError:
+        except Exception:
             shutil.rmtree(tmp, ignore_errors=True)
             if final.exists():  # another run stored the same key first: the same bits
                 return None
@@ -149,7 +149,7 @@ class StoreInitialState(Observer):
             return
         try:
             where = self.store.put(exp, self.log_from)
-        except OSError as exc:  # the run goes on; only the sharing is lost
+        except Exception as exc:  # the run goes on; only the sharing is lost
             exp.log(f"warning: initial state not stored in {self.store.folder}: {exc}")
             return
         if where is not None:

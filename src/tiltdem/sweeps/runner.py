@@ -17,9 +17,13 @@ ended) and renaming the folder to its own token while holding it, so no two atte
 and a stray attempt still writing (a worker busy after its client was killed) is never continued nor
 cleared: the new attempt runs beside it, and whichever completes first gives the finished folder
 (the same bits). This needs a file system where ``flock`` works across the hosts (as the catalog's
-lock does). A partial that cannot be continued (no checkpoint, another engine or config, damage) is
-passed over (and removed if it was taken and failed to resume), the run starts afresh, and run.log
-says why; ``clear_partials`` removes such partials, and the superseded ones, when a sweep starts.
+lock does), and one attempt per worker process (on NFS, Linux's flock becomes a POSIX lock, which is
+per process: two threads of one worker could both take a folder; the local cluster runs one thread
+per worker). A partial whose run completed but was not renamed (its worker died in between) is
+renamed into place (``adopt_completed``), never run again. A partial that cannot be continued (no
+checkpoint, another engine or config, damage) is passed over (and removed if it was taken and failed
+to resume), the run starts afresh, and run.log says why; ``clear_partials`` removes such partials,
+and the superseded ones, when a sweep starts.
 Every fresh attempt starts from the initial state of its point stored in ``<sweep>/initial-states``
 (``protocol.initial_states``; ``INITIAL_STATES``), and the first of a point to run stores it there.
 """
@@ -159,8 +163,8 @@ def claim_partial(cfg, runs: Path, key: str, partial: Path):
         try:
             exp = Experiment.resume(folder, config=cfg)
             os.rename(folder, partial)  # ours now: under this attempt's token
-        except ConfigError as exc:  # damaged beyond its meta: we hold it, and it is of no use to anyone
-            notes.append(f"{folder.name} not resumed, removed: {exc}")
+        except Exception as exc:  # damaged beyond its meta: we hold it, and it is of no use to anyone
+            notes.append(f"{folder.name} not resumed, removed: {exc if isinstance(exc, ConfigError) else repr(exc)}")
             shutil.rmtree(folder, ignore_errors=True)
             lock.close()
             continue
@@ -175,6 +179,7 @@ def start_attempt(cfg, runs: Path, key: str, partial: Path):
     """This attempt's Experiment, to run into its own folder ``partial``, and the lock it holds on it:
     an earlier attempt continued (``claim_partial``) or a new run. Returns (lock, experiment,
     resumed_from, notes)."""
+    from ..errors import ConfigError
     from ..protocol.experiment import Experiment
     from ..protocol.initial_states import InitialStates
 
@@ -184,10 +189,40 @@ def start_attempt(cfg, runs: Path, key: str, partial: Path):
         lock = lock_attempt(partial)
         if lock is None:  # pragma: no cover - a folder of a fresh token
             raise RuntimeError(f"cannot lock the new run folder {partial}")
-        exp = Experiment(cfg, initial_state=InitialStates(runs.parent / INITIAL_STATES))
-        notes = [f"{note}; started afresh" for note in notes]
+        try:
+            exp = Experiment(cfg, initial_state=InitialStates(runs.parent / INITIAL_STATES))
+        except ConfigError as exc:  # a damaged stored initial state: compute the stages (no sharing)
+            exp = Experiment(cfg)
+            notes.append(f"{exc}; the stages computed again, not shared")
+        notes = [f"{note}; started afresh" if "not resumed" in note else note for note in notes]
     exp.warnings += notes  # into run.log
     return lock, exp, resumed_from, notes
+
+
+def adopt_completed(runs: Path, key: str) -> dict[str, Any] | None:
+    """A partial folder of ``key`` whose run completed but was not renamed (its worker died in
+    between): renamed to ``runs/<key>`` under its lock (dropped if that holds a completed run
+    already). Its summary, or None if there is none."""
+    final = runs / key
+    for folder in partials_of(runs, key):
+        lock = lock_attempt(folder)
+        if lock is None:
+            continue
+        try:
+            summary = read_completed(folder, key)
+            if summary is None:
+                continue
+            if read_completed(final, key) is None:
+                if final.exists():
+                    shutil.rmtree(final)
+                os.rename(folder, final)
+                (final / LOCK).unlink(missing_ok=True)
+            else:
+                shutil.rmtree(folder, ignore_errors=True)
+            return summary
+        finally:
+            lock.close()
+    return None
 
 
 def run_attempt(cfg, runs: Path, key: str) -> tuple[dict[str, Any], str | None, list[str]]:
@@ -195,6 +230,9 @@ def run_attempt(cfg, runs: Path, key: str) -> tuple[dict[str, Any], str | None, 
     continued, or a new one), renamed to ``runs/<key>`` once completed. Returns (its summary,
     resumed_from, notes)."""
     final = runs / key
+    adopted = adopt_completed(runs, key)
+    if adopted is not None:
+        return adopted, None, ["a completed attempt that was not renamed: kept"]
     partial = runs / f"{key}{PARTIAL}{uuid.uuid4().hex[:8]}"
     lock, exp, resumed_from, notes = start_attempt(cfg, runs, key, partial)
     try:
@@ -222,6 +260,10 @@ def clear_partials(runs: Path) -> dict[str, int]:
     for p in runs.iterdir():
         if PARTIAL in p.name and p.is_dir():
             groups.setdefault(p.name.split(PARTIAL)[0], []).append(p)
+    for key in list(groups):
+        if adopt_completed(runs, key) is not None:  # a completed run left unrenamed: it is the run
+            counts["kept"] += 1
+            groups[key] = partials_of(runs, key)
     for key, folders in groups.items():
         free = {}  # the folders no attempt holds, locked while we decide
         for f in folders:
