@@ -104,19 +104,18 @@ class Scene:
         self.spheres = S.new_spheres(0)
         self.walls = S.new_walls(0, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int8), 0.0)
         self.pairs = S.new_pairs(16)
-        self._energy_acc = EN.new_accumulators()
-        self._new_scratch()
+        self._new_scratch(EN.new_accumulators())
         self.trace = S.Trace(rows=np.full((0, S.N_TRACE), np.nan))
         if trace_every > 0:
             self.enable_trace(int(trace_every), self.TRACE_CAPACITY)
 
     # ------------------------------------------------------------------ allocation
-    def _new_scratch(self) -> None:
+    def _new_scratch(self, acc: np.ndarray | None = None) -> None:
         """The loop's scratch and the energy balance's step terms, sized for the spheres, plates and
-        pair capacity (the accumulators are kept)."""
+        pair capacity, around the accumulators ``acc`` (default: the book's, kept)."""
         n, capacity = self.n_spheres, self.pairs.i.shape[0]
         self.scratch = S.new_scratch(n, capacity)
-        self.book = S.new_energy_book(self._energy_acc, n, self.walls.box_lo.shape[0], capacity)
+        self.book = S.new_energy_book(self.book.acc if acc is None else acc, n, self.walls.box_lo.shape[0], capacity)
 
     def _grow_pairs(self, needed: int) -> None:
         """Room for ``needed`` pairs and more; the pairs in use keep their state."""
@@ -354,7 +353,7 @@ class Scene:
         return total - remaining
 
     def _run_compiled(self, n_steps: int) -> tuple[int, int, int]:
-        if self.tracks_energy and math.isnan(self._energy_acc[EN.E_INITIAL]):
+        if self.tracks_energy and not self._energy_started:
             self._start_energy()
         if self.params.threaded:
             import numba
@@ -373,7 +372,12 @@ class Scene:
     @property
     def energy(self) -> np.ndarray:
         """The energy balance's accumulators [J] (``engine.energy``'s E_* indices; read only)."""
-        return self._energy_acc
+        return self.book.acc
+
+    @property
+    def _energy_started(self) -> bool:
+        """The balance is kept and has its initial energy (set at the first step)."""
+        return self.tracks_energy and not math.isnan(self.book.acc[EN.E_INITIAL])
 
     def _state_energy(self) -> tuple[float, float, float, float, float]:
         """(E_kin_trans, E_kin_rot, E_el_normal, E_el_tangential, E_grav) [J] now (engine.energy)."""
@@ -383,7 +387,7 @@ class Scene:
         """Start the balance here: zero works, the energy now as the initial energy."""
         self.refresh_neighbours()  # the rebuild the first step would do, so that E_el counts every contact
         k_t, k_r, e_n, e_t, e_g = self._state_energy()
-        acc = self._energy_acc
+        acc = self.book.acc
         acc[:] = 0.0
         acc[EN.E_INITIAL] = k_t + k_r + e_n + e_t + e_g
         acc[EN.E_INITIAL_KE_EL] = k_t + k_r + e_n + e_t
@@ -394,13 +398,13 @@ class Scene:
         """Book the change of the scene's energy that the block makes (spheres or walls added, a
         velocity imposed, spheres removed from Python) to the balance term ``to``: "initial",
         "extraction" or "removed". Nothing to book before the balance has started."""
-        if not (self.tracks_energy and not math.isnan(self._energy_acc[EN.E_INITIAL])):
+        if not self._energy_started:
             yield
             return
         before = self._state_energy()
         yield
         after = self._state_energy()
-        acc = self._energy_acc
+        acc = self.book.acc
         d_total = sum(after) - sum(before)
         d_el = (after[2] + after[3]) - (before[2] + before[3])
         if to == "initial":
@@ -420,8 +424,8 @@ class Scene:
         and losses since the first step, the integrator's error, the residual and its scale. All NaN
         for a scene that does not track energy (or has not run yet)."""
         out = np.full(EN.N_COLUMNS, np.nan)
-        if self.tracks_energy and not math.isnan(self._energy_acc[EN.E_INITIAL]):
-            EN.energy_row(out, 0, self._energy_acc, *self._state_energy())
+        if self._energy_started:
+            EN.energy_row(out, 0, self.book.acc, *self._state_energy())
         return dict(zip(EN.COLUMNS, out.tolist()))
 
     # ------------------------------------------------------------------ exact restarts
@@ -462,12 +466,11 @@ class Scene:
         self.walls = bundle(S.Walls, "walls")
         self.counts = bundle(S.Counts, "counts")
         self.trace = bundle(S.Trace, "trace")
-        self._energy_acc = np.array(state["energy.acc"])
         types = {f: type(getattr(self.params, f)) for f in S.SAVED["params"]}
         self.params = self.params._replace(**{
             f: (np.array(state[f"params.{f}"]) if types[f] is np.ndarray else types[f](state[f"params.{f}"][()]))
             for f in S.SAVED["params"]})
-        self._new_scratch()  # for the restored pair capacity
+        self._new_scratch(np.array(state["energy.acc"]))  # for the restored pair capacity
         skin = float(state["skin_default"])
         self._skin = None if np.isnan(skin) else skin
 
