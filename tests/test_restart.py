@@ -236,3 +236,16 @@ def test_resume_after_an_avalanche_keeps_its_frames(tmp_path):
         assert len(h5["frames"]) > 0  # the avalanche's frames were written before the crash
     Experiment.resume(out).run(out)
     _same_run(ref, out)
+
+
+@pytest.mark.unit
+def test_a_checkpoint_of_another_format_is_refused_as_such(tmp_path):
+    """An old checkpoint gets the format message, not "damaged checkpoint (CheckpointError: ...)"
+    (CheckpointError is a ValueError, which the damaged-file handler caught too)."""
+    from tiltdem.storage.checkpoint import CheckpointError, read_checkpoint, read_checkpoint_meta
+
+    np.savez(tmp_path / "checkpoint.npz", meta=np.array(json.dumps({"format": 2})))
+    for read in (read_checkpoint, read_checkpoint_meta):
+        with pytest.raises(CheckpointError, match="checkpoint format 2, this tiltdem reads") as err:
+            read(tmp_path)
+        assert "damaged" not in str(err.value)

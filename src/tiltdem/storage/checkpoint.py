@@ -42,17 +42,32 @@ def has_checkpoint(folder: Path) -> bool:
     return (Path(folder) / NAME).exists()
 
 
+# what np.load and the JSON meta raise for a damaged file
+DAMAGED = (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError)
+
+
+def _damaged(path: Path, exc: Exception) -> CheckpointError:
+    return CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc})")
+
+
+def _checked_meta(data, path: Path) -> dict[str, Any]:
+    """The JSON meta of an open checkpoint, refused if it is of another format."""
+    meta = json.loads(str(data["meta"]))
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads {FORMAT}")
+    return meta
+
+
 def read_checkpoint_meta(folder: Path) -> dict[str, Any]:
     """The meta of ``folder/checkpoint.npz`` (who wrote it, its config, n and step) without its arrays."""
     path = Path(folder) / NAME
     try:
         with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError) as exc:
-        raise CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc})") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads {FORMAT}")
-    return meta
+            return _checked_meta(data, path)
+    except CheckpointError:
+        raise
+    except DAMAGED as exc:
+        raise _damaged(path, exc) from None
 
 
 def _pack_states(prefix: str, states: list[dict[str, Any]], arrays: dict[str, np.ndarray]) -> list[dict]:
@@ -105,12 +120,12 @@ def read_checkpoint(folder: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
                               "checkpoint_every = 0): start it again")
     try:
         with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            if meta.get("format") != FORMAT:
-                raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads {FORMAT}")
+            meta = _checked_meta(data, path)
             scene = {k[len("scene__"):]: data[k] for k in data.files if k.startswith("scene__")}
             recent = _unpack_states("recent", meta.pop("recent"), data)
             frames = [_unpack_states(f"frames{g}_", group, data) for g, group in enumerate(meta.pop("frames"))]
-    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError) as exc:
-        raise CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc})") from None
+    except CheckpointError:  # a ValueError too (ConfigError), but not a damaged file
+        raise
+    except DAMAGED as exc:
+        raise _damaged(path, exc) from None
     return scene, meta, recent, frames
