@@ -626,24 +626,35 @@ def test_a_sweep_resumes_the_partial_its_interrupted_run_left(interrupted, clien
     _same_results(interrupted["ref"], folder / "runs" / interrupted["key"])
 
 
+def _damaged_partial(interrupted, folder: Path, damage) -> None:
+    """A copy of the interrupted partial in ``folder`` whose checkpoint's arrays (a dict, by name)
+    ``damage`` edits in place."""
+    import shutil
+
+    import numpy as np
+
+    shutil.copytree(interrupted["cut"], folder)
+    with np.load(folder / "checkpoint.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    damage(arrays)
+    with open(folder / "checkpoint.npz", "wb") as f:
+        np.savez(f, **arrays)
+
+
 def test_a_partial_whose_checkpoint_fails_to_resume_is_removed_and_the_run_started_afresh(interrupted, tmp_path):
     """A checkpoint whose meta looks right (engine, config) but that Experiment.resume refuses (here its
     config does not match its hash): the attempt that took it removes it and starts afresh."""
-    import shutil
-
     import numpy as np
 
     from tiltdem.sweeps.runner import execute_run
 
     key = interrupted["key"]
-    bad = tmp_path / "runs" / f"{key}.partial-bad"
-    shutil.copytree(interrupted["cut"], bad)
-    with np.load(bad / "checkpoint.npz") as data:
-        arrays = {k: data[k] for k in data.files}
-    meta = json.loads(str(arrays["meta"]))
-    arrays["meta"] = np.array(json.dumps({**meta, "config_hash": "0" * 16}))
-    with open(bad / "checkpoint.npz", "wb") as f:
-        np.savez(f, **arrays)
+
+    def wrong_hash(arrays):
+        meta = json.loads(str(arrays["meta"]))
+        arrays["meta"] = np.array(json.dumps({**meta, "config_hash": "0" * 16}))
+
+    _damaged_partial(interrupted, tmp_path / "runs" / f"{key}.partial-bad", wrong_hash)
     res = execute_run(interrupted["cfg"].model_dump_json(), str(tmp_path / "runs"), key)
     assert res["resumed_from"] is None and res["summary"]["resumes"] == 0
     (note,) = res["notes"]
@@ -656,19 +667,10 @@ def test_a_partial_whose_checkpoint_fails_to_resume_is_removed_and_the_run_start
 def test_a_partial_whose_scene_state_fails_to_load_is_removed_and_the_run_started_afresh(interrupted, tmp_path):
     """A checkpoint whose meta is right but whose scene state the scene refuses (an array missing:
     a ValueError, not a ConfigError) is removed like any unusable one, not retried for ever."""
-    import shutil
-
-    import numpy as np
-
     from tiltdem.sweeps.runner import execute_run
 
     key = interrupted["key"]
-    bad = tmp_path / "runs" / f"{key}.partial-bad"
-    shutil.copytree(interrupted["cut"], bad)
-    with np.load(bad / "checkpoint.npz") as data:
-        arrays = {k: data[k] for k in data.files if k != "scene__spheres.vel"}
-    with open(bad / "checkpoint.npz", "wb") as f:
-        np.savez(f, **arrays)
+    _damaged_partial(interrupted, tmp_path / "runs" / f"{key}.partial-bad", lambda arrays: arrays.pop("scene__spheres.vel"))
     res = execute_run(interrupted["cfg"].model_dump_json(), str(tmp_path / "runs"), key)
     assert res["resumed_from"] is None and res["summary"]["resumes"] == 0
     (note,) = res["notes"]
