@@ -1,13 +1,21 @@
 """Is the adaptive interval the same physics as the paper's fixed 3 s? And how much faster is it?
 
-Runs both protocols for the same seeds (the same seed draws the same extraction order while the
-same spheres are inside), alternating fixed and adaptive per seed so that machine load hits both
-alike, and compares the distributions of n_c, z_c and z_0: means with standard errors, a two-sample
-permutation test on the means and a Kolmogorov-Smirnov statistic with its permutation p-value, and
-the paired per-seed differences. Wall-time speed-up = sum of fixed wall times / sum of adaptive.
+Runs the paper's fixed interval and one or more adaptive variants for the same seeds (the same seed
+draws the same extraction order while the same spheres are inside) at one or more points (scale, θ,
+μ), and compares each variant's distributions with the fixed one's: n_c, z_c, z_0, n_s and r_m
+(means with standard errors, a two-sample permutation test on the means, a Kolmogorov-Smirnov
+statistic with its permutation p-value, the paired per-seed differences) and the regime fractions.
+Speed-up = sum of fixed times / sum of the variant's, in simulated and in wall time.
+
+Every run of a point starts from one shared initial state (``--initial-states``; the same bits as
+computing the stages, ``protocol/initial_states.py``), computed once per point before the seeds.
+Each run's per-extraction z_mean, t, r and extracted sphere are kept, so that a difference can be
+traced to the extraction where the two runs part.
 
     python benchmarks/adaptive_equivalence.py --runs 1:30 2:10 --theta 20 --out benchmarks/results/adaptive.json
-    python benchmarks/adaptive_equivalence.py --runs 3:2 --out benchmarks/results/adaptive_s3.json
+    python benchmarks/adaptive_equivalence.py --runs 3:10 --workers 2 \\
+        --variant tight:rest_speed=1e-5,rest_kinetic_energy=1e-14 --out benchmarks/results/adaptive_s3_10.json
+    python benchmarks/adaptive_equivalence.py --runs 1:20 --theta 16 18 28 30 --out benchmarks/results/boundary_s1.json
 
 Results are appended to ``OUT.jsonl`` as each run finishes, so an interrupted study resumes.
 """
@@ -17,8 +25,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -27,18 +37,49 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from tiltdem.config import RunConfig  # noqa: E402
 from tiltdem.protocol.experiment import run_experiment  # noqa: E402
+from tiltdem.protocol.initial_states import InitialStates  # noqa: E402
 
-KEYS = ("n_c", "z_c", "z0", "n_s", "r_m", "regime", "sim_time", "wall_time", "n_extractions")
+KEYS = ("n_c", "z_c", "z0", "n_s", "r_m", "regime", "sim_time", "wall_time", "n_extractions", "stopped_by")
+COMPARED = ("n_c", "z_c", "z0", "n_s", "r_m")
+MU_DEFAULT = RunConfig.model_fields["mu"].default
 
 
-def one_run(scale: int, seed: int, theta: float, adaptive: bool, extra: dict) -> dict:
-    cfg = RunConfig.build(scale=scale, seed=seed, theta=theta, adaptive_interval=adaptive, **extra)
+def parse_fields(text: str) -> dict:
+    """``a=1,b=x`` -> {"a": 1, "b": "x"} (numbers, booleans and JSON parsed)."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def run_config(scale: int, seed: int, theta: float, mu: float, fields: dict) -> RunConfig:
+    return RunConfig.build(scale=scale, seed=seed, theta=theta, mu=mu, **fields)
+
+
+def one_run(scale: int, seed: int, theta: float, mu: float, variant: str, fields: dict, states: str) -> dict:
+    cfg = run_config(scale, seed, theta, mu, fields)
     t0 = time.perf_counter()
-    res = run_experiment(cfg)  # no run folder: the study keeps only the summaries
+    res = run_experiment(cfg, initial_state=InitialStates(states))  # no run folder: only the summaries
     s = {k: res.summary.get(k) for k in KEYS}
     s["wall_time"] = time.perf_counter() - t0
-    s.update(scale=scale, seed=seed, theta=theta, protocol="adaptive" if adaptive else "fixed")
+    s.update(scale=scale, seed=seed, theta=theta, mu=mu, variant=variant,
+             protocol="adaptive" if cfg.adaptive_interval else "fixed", fields=fields)
+    s["rows"] = {"n": [r["n"] for r in res.rows], "t": [r["t"] for r in res.rows],
+                 "z": [round(r["z_mean"], 6) for r in res.rows], "r": [round(r["r"], 6) for r in res.rows],
+                 "id": [r["extracted_id"] for r in res.rows]}
     return s
+
+
+def stages_only(scale: int, theta: float, mu: float, fields: dict, states: str) -> float:
+    """Compute (or find) the point's initial state: a run stopped after the stages [wall s]."""
+    t0 = time.perf_counter()
+    run_experiment(run_config(scale, 1, theta, mu, {**fields, "max_extractions": 0}),
+                   initial_state=InitialStates(states))
+    return time.perf_counter() - t0
 
 
 def permutation_tests(a: np.ndarray, b: np.ndarray, rounds: int = 20000, seed: int = 0) -> tuple[float, float, float]:
@@ -64,44 +105,72 @@ def permutation_tests(a: np.ndarray, b: np.ndarray, rounds: int = 20000, seed: i
     return (hits_d + 1) / (rounds + 1), ks_obs, (hits_ks + 1) / (rounds + 1)
 
 
+def variant_of(row: dict) -> str:
+    return row.get("variant", row["protocol"])  # rows of the first studies had no variant
+
+
+def point_of(row: dict) -> tuple:
+    return row["scale"], row["theta"], row.get("mu", MU_DEFAULT)
+
+
+def parting(f: dict, a: dict) -> int | None:
+    """The first extraction whose sphere or z_mean (to 1e-3) differs between two runs of a seed."""
+    rf, ra = f.get("rows"), a.get("rows")
+    if not rf or not ra:
+        return None
+    for k in range(min(len(rf["n"]), len(ra["n"]))):
+        if rf["id"][k] != ra["id"][k] or abs(rf["z"][k] - ra["z"][k]) > 1e-3:
+            return rf["n"][k]
+    return None
+
+
 def summarise(rows: list[dict]) -> str:
     lines = []
-    for scale in sorted({r["scale"] for r in rows}):
-        fx = {r["seed"]: r for r in rows if r["scale"] == scale and r["protocol"] == "fixed"}
-        ad = {r["seed"]: r for r in rows if r["scale"] == scale and r["protocol"] == "adaptive"}
-        seeds = sorted(set(fx) & set(ad))
-        if not seeds:
-            continue
-        wall_f = sum(fx[s]["wall_time"] for s in seeds)
-        wall_a = sum(ad[s]["wall_time"] for s in seeds)
-        sim_f = sum(fx[s]["sim_time"] for s in seeds)
-        sim_a = sum(ad[s]["sim_time"] for s in seeds)
-        lines.append(f"\n## s = {scale} (N0 = {RunConfig.build(scale=scale).n0}), {len(seeds)} seeds")
-        lines.append(f"wall time: fixed {wall_f:.0f} s, adaptive {wall_a:.0f} s: speed-up {wall_f / wall_a:.2f}x "
-                     f"(simulated time {sim_f:.0f} s vs {sim_a:.0f} s: {sim_f / sim_a:.2f}x)")
-        reg_f = [fx[s]["regime"] for s in seeds]
-        reg_a = [ad[s]["regime"] for s in seeds]
-        lines.append(f"regimes: fixed {dict((k, reg_f.count(k)) for k in sorted(set(reg_f)))}, "
-                     f"adaptive {dict((k, reg_a.count(k)) for k in sorted(set(reg_a)))}")
-        lines.append("| quantity | fixed mean ± s.e. | adaptive mean ± s.e. | p (means) | KS | p (KS) "
-                     "| paired diff ± s.e. | same value |")
-        lines.append("|---|---|---|---|---|---|---|---|")
-        for key in ("n_c", "z_c", "z0"):
-            both = [s for s in seeds if fx[s][key] is not None and ad[s][key] is not None]
-            a = np.array([fx[s][key] for s in both], float)
-            b = np.array([ad[s][key] for s in both], float)
-            if len(both) < 2:
-                lines.append(f"| {key} | - | - | - | - | - | - | - |")
+    se = lambda x: x.std(ddof=1) / math.sqrt(len(x)) if len(x) > 1 else math.nan  # noqa: E731
+    for point in sorted({point_of(r) for r in rows}):
+        scale, theta, mu = point
+        here = [r for r in rows if point_of(r) == point]
+        fx = {r["seed"]: r for r in here if variant_of(r) == "fixed"}
+        for variant in sorted({variant_of(r) for r in here} - {"fixed"}):
+            ad = {r["seed"]: r for r in here if variant_of(r) == variant}
+            seeds = sorted(set(fx) & set(ad))
+            if not seeds:
                 continue
-            se = lambda x: x.std(ddof=1) / math.sqrt(len(x))  # noqa: E731
-            if np.allclose(a, b):
-                p_m, ks, p_ks = 1.0, 0.0, 1.0
-            else:
-                p_m, ks, p_ks = permutation_tests(a, b)
-            diff = b - a
-            same = int(np.sum(np.isclose(a, b)))
-            lines.append(f"| {key} | {a.mean():.3f} ± {se(a):.3f} | {b.mean():.3f} ± {se(b):.3f} | {p_m:.3f} | {ks:.2f} | "
-                         f"{p_ks:.3f} | {diff.mean():+.3f} ± {se(diff):.3f} | {same}/{len(both)} |")
+            fields = next(iter(ad.values())).get("fields")
+            wall_f = sum(fx[s]["wall_time"] for s in seeds)
+            wall_a = sum(ad[s]["wall_time"] for s in seeds)
+            sim_f = sum(fx[s]["sim_time"] for s in seeds)
+            sim_a = sum(ad[s]["sim_time"] for s in seeds)
+            lines.append(f"\n## s = {scale} (N0 = {RunConfig.build(scale=scale).n0}), θ = {theta:g}°, μ = {mu:g}: "
+                         f"fixed vs {variant}{f' {fields}' if fields else ''}, {len(seeds)} seeds")
+            lines.append(f"time: fixed {wall_f:.0f} s, {variant} {wall_a:.0f} s wall: {wall_f / wall_a:.2f}x "
+                         f"(simulated {sim_f:.0f} s vs {sim_a:.0f} s: {sim_f / sim_a:.2f}x)")
+            reg_f = [str(fx[s]["regime"]) for s in seeds]
+            reg_a = [str(ad[s]["regime"]) for s in seeds]
+            lines.append(f"regimes: fixed {dict((k, reg_f.count(k)) for k in sorted(set(reg_f)))}, "
+                         f"{variant} {dict((k, reg_a.count(k)) for k in sorted(set(reg_a)))}")
+            parts = [parting(fx[s], ad[s]) for s in seeds]
+            if any(p is not None for p in parts) or all("rows" in fx[s] for s in seeds):
+                lines.append("first extraction where the two runs part (sphere or z_mean to 1e-3), per seed: "
+                             + ", ".join(f"{s}: {'never' if p is None else p}" for s, p in zip(seeds, parts)))
+            lines.append(f"| quantity | fixed mean ± s.e. | {variant} mean ± s.e. | p (means) | KS | p (KS) "
+                         "| paired diff ± s.e. | same value |")
+            lines.append("|---|---|---|---|---|---|---|---|")
+            for key in COMPARED:
+                both = [s for s in seeds if fx[s].get(key) is not None and ad[s].get(key) is not None]
+                a = np.array([fx[s][key] for s in both], float)
+                b = np.array([ad[s][key] for s in both], float)
+                if len(both) < 2:
+                    lines.append(f"| {key} | - | - | - | - | - | - | {len(both)} runs with a value |")
+                    continue
+                if np.allclose(a, b):
+                    p_m, ks, p_ks = 1.0, 0.0, 1.0
+                else:
+                    p_m, ks, p_ks = permutation_tests(a, b)
+                diff = b - a
+                same = int(np.sum(np.isclose(a, b)))
+                lines.append(f"| {key} | {a.mean():.3f} ± {se(a):.3f} | {b.mean():.3f} ± {se(b):.3f} | {p_m:.3f} | "
+                             f"{ks:.2f} | {p_ks:.3f} | {diff.mean():+.3f} ± {se(diff):.3f} | {same}/{len(both)} |")
     return "\n".join(lines)
 
 
@@ -114,53 +183,73 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", nargs="+", default=["1:30", "2:10"],
                     help="scale:count (seeds 1..count) or scale:first-last (default 1:30 2:10)")
+    ap.add_argument("--theta", type=float, nargs="+", default=[20.0], help="tilt angles [deg] (default 20)")
+    ap.add_argument("--mu", type=float, nargs="+", default=[MU_DEFAULT], help=f"frictions (default {MU_DEFAULT})")
+    ap.add_argument("--set", nargs="*", default=[],
+                    help="RunConfig fields of the default adaptive variant, name=value (e.g. rest_min_time=0.3)")
+    ap.add_argument("--variant", action="append", default=[],
+                    help="another adaptive variant, NAME:field=value,field=value (e.g. tight:rest_speed=1e-5)")
+    ap.add_argument("--no-default-variant", action="store_true", help="run no 'adaptive' variant (only --variant ones)")
     ap.add_argument("--merge", nargs="*", default=[], help="other .jsonl result files to include in the report")
     ap.add_argument("--reuse-fixed", nargs="*", default=[],
                     help="earlier .jsonl results whose fixed-interval runs are reused (the fixed protocol does not "
                          "read the rest_* criteria, so a study of another criterion needs only new adaptive runs)")
-    ap.add_argument("--theta", type=float, default=20.0)
-    ap.add_argument("--set", nargs="*", default=[], help="extra RunConfig fields, name=value (e.g. rest_min_time=0.3)")
+    ap.add_argument("--workers", type=int, default=1, help="runs at once, one process each (default 1)")
+    ap.add_argument("--initial-states", default=None,
+                    help="folder of the shared initial states (default: OUT's name + .initial-states/)")
     ap.add_argument("--out", default="benchmarks/results/adaptive_equivalence.json")
     args = ap.parse_args(argv)
-    extra = {}
-    for item in args.set:
-        k, v = item.split("=", 1)
-        extra[k] = json.loads(v) if v[:1] in "0123456789-[{tf" else v
+    variants = {"fixed": {"adaptive_interval": False}}
+    if not args.no_default_variant:
+        variants["adaptive"] = {"adaptive_interval": True, **parse_fields(",".join(args.set))}
+    for text in args.variant:
+        name, _, fields = text.partition(":")
+        variants[name] = {"adaptive_interval": True, **parse_fields(fields)}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    states = args.initial_states or str(out.with_suffix(".initial-states"))
     log = out.with_suffix(".jsonl")
     rows = read_rows(log) if log.exists() else []
     for other in args.merge:
         rows += read_rows(other)
     for other in args.reuse_fixed:
-        rows += [r for r in read_rows(other) if r["protocol"] == "fixed" and r["theta"] == args.theta]
-    done = {(r["scale"], r["seed"], r["protocol"]) for r in rows}
+        rows += [r for r in read_rows(other) if variant_of(r) == "fixed"]
+    done = {(point_of(r), r["seed"], variant_of(r)) for r in rows}
     plan = []
     for item in args.runs:  # "scale:count" (seeds 1..count) or "scale:first-last"
         scale_text, seeds_text = item.split(":")
         scale = int(scale_text)
         first, last = (int(x) for x in seeds_text.split("-")) if "-" in seeds_text else (1, int(seeds_text))
-        for seed in range(first, last + 1):
-            for adaptive in (False, True):
-                plan.append((scale, seed, adaptive))
-    todo = [p for p in plan if (p[0], p[1], "adaptive" if p[2] else "fixed") not in done]
-    print(f"{len(plan)} runs, {len(plan) - len(todo)} already done", flush=True)
-    for k, (scale, seed, adaptive) in enumerate(todo, 1):
-        r = one_run(scale, seed, args.theta, adaptive, extra)
-        rows.append(r)
-        with open(log, "a") as f:
-            f.write(json.dumps(r) + "\n")
-        print(f"[{k}/{len(todo)}] s={scale} seed={seed} {r['protocol']:>8}: n_c={r['n_c']} z_c={r['z_c']} "
-              f"z0={r['z0']:.4f} wall={r['wall_time']:.1f} s", flush=True)
+        for theta in args.theta:
+            for mu in args.mu:
+                for seed in range(first, last + 1):
+                    for name, fields in variants.items():  # fixed and variants alternate per seed
+                        plan.append(((scale, theta, mu), seed, name, fields))
+    todo = [p for p in plan if (p[0], p[1], p[2]) not in done]
+    print(f"{len(plan)} runs, {len(plan) - len(todo)} already done; initial states in {states}", flush=True)
+    points = sorted({p[0] for p in todo})
+    ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no forked Numba or thread state
+    with ProcessPoolExecutor(max_workers=max(1, args.workers), mp_context=ctx) as pool:
+        for point, wall in zip(points, pool.map(stages_only, *zip(*[(*p, {}, states) for p in points]))):
+            print(f"initial state s={point[0]} θ={point[1]:g} μ={point[2]:g}: {wall:.1f} s", flush=True)
+        futures = {pool.submit(one_run, point[0], seed, point[1], point[2], name, fields, states): (point, seed, name)
+                   for point, seed, name, fields in todo}
+        for k, fut in enumerate(as_completed(futures), 1):
+            r = fut.result()
+            rows.append(r)
+            with open(log, "a") as f:
+                f.write(json.dumps(r) + "\n")
+            print(f"[{k}/{len(todo)}] s={r['scale']} θ={r['theta']:g} μ={r['mu']:g} seed={r['seed']} "
+                  f"{r['variant']:>8}: n_c={r['n_c']} z_c={r['z_c']} z0={r['z0']:.4f} regime={r['regime']} "
+                  f"sim={r['sim_time']:.1f} s wall={r['wall_time']:.1f} s", flush=True)
     report = summarise(rows)
     print(report)
-    out.write_text(json.dumps({"theta": args.theta, "extra": extra, "runs": rows}, indent=1))
+    out.write_text(json.dumps({"variants": variants, "runs": rows}, indent=1))
     reused = ""
     if args.reuse_fixed:
         reused = (f"\nFixed-interval runs reused from {', '.join(args.reuse_fixed)}: measured in another sitting, so "
                   "their wall times saw another machine load; compare simulated times.\n")
-    out.with_suffix(".md").write_text(f"# Adaptive vs fixed interval, theta = {args.theta:g} deg, extra = {extra}\n"
-                                      + reused + report + "\n")
+    out.with_suffix(".md").write_text(f"# Adaptive vs fixed interval\n\nvariants: {variants}\n" + reused + report + "\n")
     return 0
 
 

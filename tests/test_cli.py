@@ -155,3 +155,19 @@ def test_speeds_must_stay_below_vmax(capsys, tmp_path):
     cfg.write_text("vmax = 0.3\n")
     assert main(["run", str(cfg), "--quiet"]) == 2
     assert "extraction_speed = 0.5 m/s must be below vmax" in capsys.readouterr().err
+
+
+@pytest.mark.unit
+def test_a_reader_that_leaves_early_gets_no_traceback():
+    """``tiltdem sweep F --dry-run | head -1``: the listing meets a closed pipe; the command stops with
+    the shell's 141 (128 + SIGPIPE) and nothing on stderr (it printed a BrokenPipeError traceback)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sweep = Path(__file__).resolve().parents[1] / "sweeps" / "fig2b.toml"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltdem", "sweep", str(sweep), "--dry-run"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141 and err == "", err

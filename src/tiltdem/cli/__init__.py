@@ -10,6 +10,8 @@ Problems are one line on stderr naming the parameter (``cli.errors``). Nothing i
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
 from .. import __version__
 
@@ -27,4 +29,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    return args.handler(args)
+    try:
+        return args.handler(args)
+    except BrokenPipeError:  # `tiltdem sweep F --dry-run | head`: the reader left; stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's flush at exit would fail too
+        return 141  # 128 + SIGPIPE, what a shell reports for a command killed by the broken pipe
