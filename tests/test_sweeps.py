@@ -24,6 +24,7 @@ from tiltdem.cli import main
 from tiltdem.config import RunConfig
 from tiltdem.errors import ConfigError
 from tiltdem.sweeps import Catalog, load_sweep, parse_sweep, phase_table, run_sweep
+from tiltdem.sweeps.catalog import time_table
 from tiltdem.sweeps.keys import key_of_config, run_key
 from tiltdem.sweeps.sweep import WORKER_ENV
 
@@ -378,7 +379,15 @@ def test_phases_figures_and_catalog_commands(reference, tmp_path, capsys):
     assert main(["phases", str(folder)]) == 0
     assert "frac_triggered" in capsys.readouterr().out
     assert main(["catalog", str(folder)]) == 0
-    assert "done: 6" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "done: 6" in out and "fixed" in out  # each run's protocol is shown
+    # every run was submitted with its estimate, and the catalog sets them against the measured times
+    df = Catalog(folder).frame()
+    assert df["estimate"].notna().all() and (df["estimate"] > 0).all()
+    times = time_table(df)
+    assert times["runs"].sum() == 6 and set(times["protocol"]) == {"fixed"}
+    assert times["measured"].sum() == pytest.approx(df["wall_time"].sum())
+    assert "estimated (at submission) against measured" in out and "measured/estimated" in out
     for fig in ("fig2", "fig6", "fig7", "fig8", "fig9"):
         out = tmp_path / f"{fig}.png"
         assert main([fig, str(folder), "--out", str(out)]) == 0
@@ -472,16 +481,49 @@ def test_an_older_catalog_gets_the_new_columns(tmp_path):
 
 @pytest.mark.unit
 def test_the_estimate_knows_the_adaptive_interval():
-    """The dry-run estimate of an adaptive run: its simulated time, estimate * rate / N0 * dt, against
+    """The dry-run estimate of an adaptive run: its simulated time, particle-steps / N0 * dt, against
     the measured runs of docs/performance.md (90 spheres: 10.5 s; 846 spheres: 35 s, both seed 1 at
     20 deg) within 30 % (the estimate's n_c is the model's, not the run's), and far below the fixed run's."""
-    from tiltdem.sweeps.estimate import rate, run_seconds
+    from tiltdem.sweeps.estimate import REFERENCE, run_particle_steps, run_seconds
 
     for scale, measured in ((1, 10.5), (3, 35.0)):
         cfg = RunConfig(scale=scale, adaptive_interval=True)
-        simulated = run_seconds(cfg) * rate(cfg.n0) / cfg.n0 * cfg.dt  # sphere-weighted: a little below
+        simulated = run_particle_steps(cfg) / cfg.n0 * cfg.dt  # sphere-weighted: a little below
         assert 0.7 * measured < simulated < 1.3 * measured, (scale, simulated)
-        assert run_seconds(cfg) < 0.4 * run_seconds(RunConfig(scale=scale))
+        assert run_seconds(cfg, REFERENCE) < 0.4 * run_seconds(RunConfig(scale=scale), REFERENCE)
+
+
+@pytest.mark.unit
+def test_calibration_rates_interpolate_and_fall_back_to_the_reference(tmp_path, monkeypatch):
+    """Rates between measured sizes are interpolated in log N0 and held outside them; a calibration
+    file measured with another engine, or none, gives the reference with a note saying so."""
+    from dataclasses import asdict
+
+    from tiltdem.sweeps.estimate import REFERENCE, Calibration, load_calibration
+
+    cal = Calibration(rates={90: 1e6, 810: 3e6}, machine="m", date="d")
+    assert cal.rate(90) == 1e6 and cal.rate(10) == 1e6 and cal.rate(5000) == 3e6
+    assert cal.rate(270) == pytest.approx(2e6)  # log 270 is half-way between log 90 and log 810
+    path = tmp_path / "cal.json"
+    monkeypatch.setenv("TILTDEM_CALIBRATION", str(path))
+    assert load_calibration() is REFERENCE  # no file
+    path.write_text(json.dumps({**asdict(cal), "engine": "another"}))
+    stale = load_calibration()
+    assert stale.rates == REFERENCE.rates and "another engine" in stale.notes[0]
+    path.write_text("{not json")
+    assert load_calibration() is REFERENCE
+
+
+def test_calibrate_measures_this_build_and_the_dry_run_uses_it(tmp_path, monkeypatch, capsys):
+    from tiltdem.sweeps.estimate import load_calibration
+
+    monkeypatch.setenv("TILTDEM_CALIBRATION", str(tmp_path / "c" / "cal.json"))
+    assert main(["calibrate", "--scales", "0"]) == 2
+    assert main(["calibrate", "--scales", "1"]) == 0
+    cal = load_calibration()
+    assert cal.source == "measured" and list(cal.rates) == [90] and 1e5 < cal.rates[90] < 1e9
+    assert main(["sweep", str(tiny_toml(tmp_path / "t.toml")), "--dry-run"]) == 0
+    assert "calibration of this machine" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------------- interrupted runs continue from their checkpoints

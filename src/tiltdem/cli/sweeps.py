@@ -2,6 +2,7 @@
 
     tiltdem sweep sweeps/fig2b.toml [--workers 2] [--scheduler tcp://host:8786] [--out FOLDER]
     tiltdem catalog runs/fig2b [--status done] [--csv FILE]
+    tiltdem calibrate [--scales 1 2 3 4 5]               # this machine's rates, for --dry-run estimates
     tiltdem phases runs/fig2b [--csv FILE]
     tiltdem fig2 runs/fig2b runs/fig2c [--out F.png] [--pdf]   # -> runs/fig2b/figures/fig2.png
     tiltdem fig6 runs/fig6 ...   (fig7, fig8, fig9 alike)
@@ -59,6 +60,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--csv", default=None, help="write the table as CSV here")
     c.set_defaults(handler=cmd_catalog)
 
+    k = sub.add_parser("calibrate", help="measure this build's speed on this machine, for sweep estimates",
+                       description="Time a short protocol at each scale on one core and store the rates in the "
+                                   "user cache (sweeps.estimate.calibration_path()); `tiltdem sweep --dry-run` and "
+                                   "the sweep's ETA use them. About a minute; run it on an idle machine.")
+    k.add_argument("--scales", type=int, nargs="+", default=[1, 2, 3, 4, 5],
+                   help="scales to time (default 1 2 3 4 5; others are interpolated in log N0)")
+    k.set_defaults(handler=cmd_calibrate)
+
     p = sub.add_parser("phases", help="regime of each (theta, W/d, mu) point of sweeps",
                        description="Phase classification: (theta, W/d, mu) -> regime and fraction of seeds per regime.")
     p.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
@@ -113,15 +122,18 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return fail(str(exc))
     if args.dry_run:
-        from ..sweeps.estimate import human, run_seconds, sweep_seconds
+        from ..sweeps.estimate import human, load_calibration, run_seconds, sweep_seconds
         from ..sweeps.keys import run_key
 
+        cal = load_calibration()
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
-              f"estimated {human(sweep_seconds(sweep.runs))} on one core")
+              f"estimated {human(sweep_seconds(sweep.runs, cal))} on one core")
+        print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''})")
         for cfg in sweep.runs:
             d = cfg.model_dump()
+            protocol = "adaptive" if cfg.adaptive_interval else "fixed"
             print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
-                  + f"  (N0 = {cfg.n0}, ~{human(run_seconds(cfg))})")
+                  + f"  (N0 = {cfg.n0}, {protocol}, ~{human(run_seconds(cfg, cal))})")
         return 0
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
@@ -135,11 +147,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep done in {report.elapsed:.1f} s: {report.done} run(s) finished now, {report.skipped} were already "
           f"done, {report.failed} failed; catalog: {c.get('done', 0)} done, {c.get('failed', 0)} failed, "
           f"{c.get('pending', 0)} pending -> {report.catalog}")
+    if report.times:
+        print(report.times)
     return 1 if c.get("failed", 0) else 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from ..sweeps.estimate import calibrate, calibration_path
+
+    bad = [s for s in args.scales if not 1 <= s <= 50]
+    if bad:
+        return fail(f"scales: {bad[0]} is not a scale in [1, 50]")
+    print(f"timing a short protocol on one core at scale(s) {' '.join(map(str, args.scales))}:")
+    cal = calibrate(tuple(args.scales))
+    for note in cal.notes:
+        print(f"warning: {note}", file=sys.stderr)
+    print(f"wrote {calibration_path()} ({cal.describe()})")
+    return 0
+
+
 def cmd_catalog(args: argparse.Namespace) -> int:
-    from ..sweeps.catalog import shown_table, status_counts
+    from ..sweeps.catalog import shown_table, status_counts, time_summary, time_table
 
     try:
         df = _frames(args.folders)
@@ -156,6 +184,11 @@ def cmd_catalog(args: argparse.Namespace) -> int:
 
         with pd.option_context("display.max_rows", 500, "display.width", 200, "display.max_colwidth", 60):
             print(shown_table(df).to_string(index=False) if not df.empty else "(no runs)")
+            times = time_table(df)
+            if not times.empty:
+                print("\none-core time, estimated (at submission) against measured, done runs:")
+                print(times.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+                print(time_summary(df))
     return 0
 
 

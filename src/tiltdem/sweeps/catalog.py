@@ -8,7 +8,8 @@
   opening), ``config_hash`` (the same, as in summary.json), ``status`` (``pending``, ``running``,
   ``done``, ``failed``), ``attempts``, ``error`` (the last error, with its traceback's last line),
   ``folder`` (the run folder, relative to the sweep folder), ``worker``, ``submitted``, ``started``,
-  ``finished`` (Unix times);
+  ``finished`` (Unix times), ``estimate`` (the run's estimated one-core wall time [s] when it was
+  last submitted: ``sweeps.estimate`` with the submitting machine's calibration);
 * one column per ``RunConfig`` field (theta, scale, mu, fence_height, kn, interval, seed, ...), so
   any parameter can be queried, and ``config`` (its JSON);
 * the summary fields of a finished run: ``N0``, ``z0``, ``z_settle``, ``N_out0``, ``n_c``, ``n_s``,
@@ -46,7 +47,7 @@ RESULT_COLUMNS = {"N0": "INTEGER", "z0": "REAL", "z_settle": "REAL", "N_out0": "
                   "engine": "TEXT", "initial_state": "TEXT", "resumes": "INTEGER"}
 BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "config_hash": "TEXT", "status": "TEXT NOT NULL",
                "attempts": "INTEGER NOT NULL DEFAULT 0", "error": "TEXT", "folder": "TEXT", "worker": "TEXT",
-               "submitted": "REAL", "started": "REAL", "finished": "REAL"}
+               "submitted": "REAL", "started": "REAL", "finished": "REAL", "estimate": "REAL"}
 
 
 def _sql_type(annotation: Any) -> str:
@@ -165,8 +166,8 @@ class Catalog:
         with self.db:
             self.db.execute(f"UPDATE runs SET {sets} WHERE hash = ?", (*values.values(), h))
 
-    def mark_submitted(self, h: str) -> None:
-        self._update(h, submitted=time.time())
+    def mark_submitted(self, h: str, estimate: float | None = None) -> None:
+        self._update(h, submitted=time.time(), estimate=estimate)
 
     def mark_running(self, h: str) -> None:
         with self.db:
@@ -307,8 +308,8 @@ def open_frames(paths: Iterable[str | Path], status: str | None = "done"):
 
 
 # the columns ``tiltdem catalog`` shows (those the catalog has)
-SHOWN_COLUMNS = ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "z0", "n_c", "n_s", "z_c",
-                 "r_m", "regime", "stopped_by", "wall_time", "resumes", "error")
+SHOWN_COLUMNS = ("hash", "status", "scale", "N0", "theta", "mu", "fence_height", "kn", "seed", "protocol", "z0", "n_c",
+                 "n_s", "z_c", "r_m", "regime", "stopped_by", "estimate", "wall_time", "resumes", "error")
 
 
 def status_counts(df) -> dict[str, int]:
@@ -317,11 +318,50 @@ def status_counts(df) -> dict[str, int]:
     return {k: int(counts.get(k, 0)) for k in ("done", "failed", "pending", "running")}
 
 
+def protocol_names(df):
+    """Each run's protocol in words: ``fixed`` (the paper's interval) or ``adaptive``."""
+    if "adaptive_interval" not in df:
+        return None
+    return df["adaptive_interval"].map(lambda a: "adaptive" if a == 1 else "fixed")
+
+
 def shown_table(df):
     """The ``SHOWN_COLUMNS`` of a catalog frame; a done run without regime (stopped before it could
     decide) shows ``undecided``."""
+    df = df.assign(protocol=protocol_names(df)) if "adaptive_interval" in df else df
     shown = df[[c for c in SHOWN_COLUMNS if c in df.columns]].copy()
     if "regime" in shown:
         done = shown["status"] == "done"
         shown.loc[done, "regime"] = shown.loc[done, "regime"].fillna("undecided")
     return shown
+
+
+def time_table(df):
+    """Estimated against measured one-core wall time of the done runs, per N0, protocol and regime:
+    columns N0, protocol, regime, runs, estimated [s], measured [s], measured/estimated. Runs with no
+    stored estimate (catalogs of an older tiltdem) are left out."""
+    import pandas as pd
+
+    cols = ["N0", "protocol", "regime", "runs", "estimated", "measured", "ratio"]
+    if df.empty or "estimate" not in df:
+        return pd.DataFrame(columns=cols)
+    done = df[(df["status"] == "done") & df["estimate"].notna() & df["wall_time"].notna()]
+    done = done.assign(protocol=protocol_names(done), regime=done["regime"].fillna("undecided"))
+    if done.empty:
+        return pd.DataFrame(columns=cols)
+    g = done.groupby(["N0", "protocol", "regime"], as_index=False).agg(
+        runs=("hash", "size"), estimated=("estimate", "sum"), measured=("wall_time", "sum"))
+    g["ratio"] = g["measured"] / g["estimated"]
+    return g[cols]
+
+
+def time_summary(df) -> str | None:
+    """One line: the done runs' estimated and measured total one-core time (None: no estimates)."""
+    from .estimate import human
+
+    t = time_table(df)
+    if t.empty:
+        return None
+    est, meas = float(t["estimated"].sum()), float(t["measured"].sum())
+    return (f"time of the {int(t['runs'].sum())} done run(s) with an estimate: estimated {human(est)}, "
+            f"measured {human(meas)} (measured/estimated = {meas / est:.2f})")

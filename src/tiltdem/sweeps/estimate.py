@@ -1,72 +1,218 @@
-"""Rough one-core wall time of a run and a sweep, before running it (``tiltdem sweep --dry-run``).
+"""One-core wall time of a run and a sweep before running it (``tiltdem sweep --dry-run``), from a
+calibration of this build.
 
-Cost = particle-steps / rate. The particle-steps follow the protocol: N0 spheres through settle,
-shake and rest, then one interval per extraction with one sphere fewer each time. The number of
-extractions is guessed from the paper: no avalanche below its lower critical angle (16 deg; every
-sphere extracted, up to ``max_extractions``), else the avalanche at eq. 6's n_c for the paper's z_0
-and z_c (``model.paper_n_c``), about N0/10. Instant avalanches (large theta, low mu, low fences) end much sooner, so for sweeps
-with many of them the estimate is an upper bound. With the adaptive interval an extraction's
-interval lasts about ``rest_min_time`` + 0.15 s (measured with rest_min_time = 0.3 s: 0.39 s a
-quiet interval at 90 spheres, 0.46 s at 846), but the avalanche's runs to the cap (``interval``).
-``rate`` is the single-core speed of this build,
-about 9e6 particle-steps/s for N0 >= 372 and 6e6 for N0 = 90 on our 2-core development machine
-(README, docs/performance.md): rate(N0) = 9.5e6 N0 / (N0 + 45). A sweep computes the stages once
-per initial state (the seeds of a point share them: ``protocol.initial_states``), so
-``sweep_seconds`` counts them once per key.
+Cost = particle-steps / rate(N0). The particle-steps follow the protocol: N0 spheres through settle,
+shake and rest (once per initial state in a sweep: ``protocol.initial_states``), then one interval per
+extraction with one sphere fewer each time. Three inputs, each measured:
+
+* **rate(N0)** [particle-steps/s on one core, whole-protocol]: ``tiltdem calibrate`` times a short
+  protocol (settle, two extractions) of this build at each scale on this machine and stores it in
+  the user cache (``calibration_path()``), keyed by the engine; without one, the reference
+  calibration below (measured on the development machine, its date and load stated) is used, and
+  the dry-run says so. Between measured N0 the rate is interpolated in log N0.
+* **the interval's simulated length**: the fixed protocol's ``interval``; the adaptive interval's
+  mean quiet interval per N0, measured in the equivalence studies (``ADAPTIVE_QUIET``), and the
+  avalanche's interval up to the cap.
+* **the number of extractions**, by the predicted regime: none below the paper's lower critical
+  angle (16 deg: every sphere, up to ``max_extractions``), else a triggered avalanche at eq. 6's n_c
+  for the paper's z_0 and z_c (``model.paper_n_c``, about N0/10). This is the weakest input: instant
+  avalanches (large theta, low mu, low fences) end at n = 0, so for sweeps with many of them the
+  estimate is an upper bound. ``tiltdem catalog`` shows each sweep's estimate against its measured
+  time, per scale and regime.
 """
 
 from __future__ import annotations
 
+import datetime
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
 from ..config import RunConfig
 from ..model import PAPER_LOWER_CRITICAL_ANGLE, paper_n_c
 
-ADAPTIVE_EXTRA = 0.15  # s: an adaptive interval's mean length past rest_min_time (measured, docstring)
+# Mean simulated length [s] of an adaptive interval that is not the avalanche's, per N0, with the
+# default criterion (rest_min_time = rest_window = 0.3 s): (sim_time - stages - the avalanche's 3 s)
+# / (n - 1) over the studies' runs at theta = 20 deg (benchmarks/results/adaptive_min0.3.jsonl:
+# 30 seeds at 90, 10 at 372; adaptive_s3_paired.jsonl: 846). Most intervals end at the earliest,
+# 0.32 s; slow slides make the mean longer. Scaled with rest_min_time + rest_window for other criteria.
+ADAPTIVE_QUIET = {90: 0.396, 372: 0.567, 846: 0.46}
+ADAPTIVE_EARLIEST = 0.6  # rest_min_time + rest_window of the criterion ADAPTIVE_QUIET was measured with [s]
 
 
-def rate(n0: int) -> float:
-    """Particle-steps per second on one core (fit to the measured 90- and 846-sphere runs)."""
-    return 9.5e6 * n0 / (n0 + 45.0)
+@dataclass
+class Calibration:
+    """Measured whole-protocol rates of one build on one machine."""
+
+    rates: dict[int, float]  # N0 -> particle-steps per second on one core
+    machine: str
+    date: str
+    engine: str | None = None  # the engine fingerprint it was measured with (None: the reference)
+    load: float | None = None  # the machine's 1-minute load average when it was measured
+    source: str = "measured"
+    notes: list[str] = field(default_factory=list)
+
+    def rate(self, n0: int) -> float:
+        """Particle-steps per second at ``n0`` spheres: interpolated in log N0 between the measured
+        sizes, the nearest one's outside them."""
+        known = sorted(self.rates)
+        if n0 <= known[0]:
+            return self.rates[known[0]]
+        if n0 >= known[-1]:
+            return self.rates[known[-1]]
+        for a, b in zip(known, known[1:]):
+            if a <= n0 <= b:
+                w = (math.log(n0) - math.log(a)) / (math.log(b) - math.log(a))
+                return self.rates[a] * (1 - w) + self.rates[b] * w
+        raise AssertionError("unreachable")
+
+    def describe(self) -> str:
+        where = "this machine" if self.source == "measured" else "the reference machine"
+        load = f", load {self.load:.1f}" if self.load is not None else ""
+        return f"calibration of {where} ({self.machine}, {self.date}{load})"
+
+
+# Measured with `tiltdem calibrate` on the development machine (2 shared cores), engine of 0.2.0.
+REFERENCE = Calibration(
+    rates={90: 6.0e6, 372: 8.1e6, 846: 8.6e6, 1512: 8.7e6, 2370: 8.8e6},
+    machine="development VM, 2 shared cores", date="2026-12-15", source="reference",
+    notes=["used when this machine has no calibration: run `tiltdem calibrate`"])
+
+
+def calibration_path() -> Path:
+    """Where ``tiltdem calibrate`` stores this machine's calibration: ``$TILTDEM_CALIBRATION``, else
+    ``$XDG_CACHE_HOME/tiltdem/calibration.json`` (``~/.cache/...``)."""
+    if os.environ.get("TILTDEM_CALIBRATION"):
+        return Path(os.environ["TILTDEM_CALIBRATION"])
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "tiltdem" / "calibration.json"
+
+
+def load_calibration() -> Calibration:
+    """This machine's calibration when one was measured with this engine, else ``REFERENCE``."""
+    from ..numerics import engine_fingerprint
+
+    path = calibration_path()
+    try:
+        data = json.loads(path.read_text())
+        cal = Calibration(**{**data, "rates": {int(k): float(v) for k, v in data["rates"].items()}})
+    except (OSError, ValueError, TypeError, KeyError):
+        return REFERENCE
+    if cal.engine != engine_fingerprint():
+        return Calibration(**{**asdict(REFERENCE), "notes": [f"{path} was measured with another engine: "
+                                                             "run `tiltdem calibrate` again"]})
+    return cal
+
+
+def measure_rate(scale: int, particle_steps: float = 2e7) -> tuple[int, float]:
+    """(N0, particle-steps/s) of this build on one core at ``scale``: a short protocol (settling for
+    about ``particle_steps``, at least 0.6 s of simulated time, no shake, two extractions of 0.1 s),
+    timed without compiling."""
+    from ..protocol.experiment import run_experiment
+
+    n0 = RunConfig.build(scale=scale).n0
+    dt = RunConfig.model_fields["dt"].default
+    seconds = min(5.0, max(0.6, particle_steps * dt / n0))
+    cfg = RunConfig.build(scale=scale, settle_time=seconds, shake_time=0.0, rest_time=0.0, interval=0.1,
+                          max_extractions=2, threads=1)
+    res = run_experiment(cfg)
+    s = res.summary
+    wall = s["wall_time"] - (s.get("compile_time") or 0.0)
+    steps = s["steps"]
+    return cfg.n0, cfg.n0 * steps / wall  # two extractions of 90-2370 spheres: N0 is within 0.3 %
+
+
+def calibrate(scales=(1, 2, 3, 4, 5), report=print) -> Calibration:
+    """Measure this build's rates at ``scales`` on this machine and store them (``calibration_path``)."""
+    from ..numerics import engine_fingerprint
+    from ..protocol.setup import warm_up_kernels
+
+    warm_up_kernels(RunConfig.build(scale=1))
+    rates = {}
+    load0 = os.getloadavg()[0]
+    for scale in scales:
+        t0 = time.perf_counter()
+        n0, r = measure_rate(scale)
+        rates[n0] = r
+        report(f"  N0 = {n0:5d}: {r / 1e6:.2f} M particle-steps/s ({time.perf_counter() - t0:.1f} s)")
+    load = max(load0, os.getloadavg()[0])
+    notes = []
+    if load > (os.cpu_count() or 1) - 0.5:
+        notes.append(f"measured on a busy machine (load {load:.1f} on {os.cpu_count()} cores): estimates are slow")
+    machine = f"{platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}"
+    cal = Calibration(rates=rates, machine=machine,
+                      date=datetime.date.today().isoformat(), engine=engine_fingerprint(), load=round(load, 2),
+                      notes=notes)
+    path = calibration_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(asdict(cal), indent=1))
+    os.replace(tmp, path)
+    return cal
 
 
 def expected_extractions(cfg: RunConfig) -> int:
+    """Extractions the run is expected to make, by the paper's regimes (module docstring)."""
     n0 = cfg.n0
-    if cfg.theta < PAPER_LOWER_CRITICAL_ANGLE:
-        n = n0
-    else:
-        n = paper_n_c(n0)
+    n = n0 if cfg.theta < PAPER_LOWER_CRITICAL_ANGLE else paper_n_c(n0)
     if cfg.max_extractions is not None:
         n = min(n, cfg.max_extractions)
     return n
 
 
-def stage_seconds(cfg: RunConfig) -> float:
-    """Estimated wall time [s] of the stages (settle, shake, rest) on one core."""
-    return (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * cfg.n0 / rate(cfg.n0)
+def adaptive_quiet_interval(cfg: RunConfig) -> float:
+    """Mean simulated length [s] of a quiet adaptive interval at cfg's N0 and criterion (``ADAPTIVE_QUIET``)."""
+    known = sorted(ADAPTIVE_QUIET)
+    n0 = min(max(cfg.n0, known[0]), known[-1])
+    lo = max(k for k in known if k <= n0)
+    hi = min(k for k in known if k >= n0)
+    w = 0.0 if hi == lo else (math.log(n0) - math.log(lo)) / (math.log(hi) - math.log(lo))
+    measured = ADAPTIVE_QUIET[lo] * (1 - w) + ADAPTIVE_QUIET[hi] * w
+    return min(cfg.interval, measured * (cfg.rest_min_time + cfg.rest_window) / ADAPTIVE_EARLIEST)
 
 
-def run_seconds(cfg: RunConfig) -> float:
-    """Estimated wall time [s] of one run on one core, its stages computed."""
+def stage_particle_steps(cfg: RunConfig) -> float:
+    return (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * cfg.n0
+
+
+def run_particle_steps(cfg: RunConfig) -> float:
+    """Expected particle-steps of one run, its stages included."""
     n0 = cfg.n0
-    stages = (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * n0
     n = expected_extractions(cfg)
-    if cfg.adaptive_interval:
-        per = min(cfg.interval, cfg.rest_min_time + ADAPTIVE_EXTRA)
-        avalanche = (cfg.interval - per) / cfg.dt * (n0 - n) if cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE else 0.0
-    else:
-        per, avalanche = cfg.interval, 0.0
-    extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1)) + avalanche
-    return (stages + extraction) / rate(n0)
+    triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n < n0
+    per = adaptive_quiet_interval(cfg) if cfg.adaptive_interval else cfg.interval
+    extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1))  # sum over k = 1..n of N0 - k
+    if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap
+        extraction += (cfg.interval - per) / cfg.dt * (n0 - n)
+    return stage_particle_steps(cfg) + extraction
 
 
-def sweep_seconds(runs) -> float:
+def run_seconds(cfg: RunConfig, calibration: Calibration | None = None) -> float:
+    """Estimated wall time [s] of one run on one core, its stages computed."""
+    cal = calibration or load_calibration()
+    return run_particle_steps(cfg) / cal.rate(cfg.n0)
+
+
+def stage_seconds(cfg: RunConfig, calibration: Calibration | None = None) -> float:
+    """Estimated wall time [s] of the stages (settle, shake, rest) on one core."""
+    cal = calibration or load_calibration()
+    return stage_particle_steps(cfg) / cal.rate(cfg.n0)
+
+
+def sweep_seconds(runs, calibration: Calibration | None = None) -> float:
     """Estimated one-core wall time [s] of ``runs``, the stages of each initial state computed once."""
     from ..protocol.initial_states import initial_state_key
 
+    cal = calibration or load_calibration()
     seen: set[str] = set()
     total = 0.0
     for c in runs:
         key = initial_state_key(c)
-        total += run_seconds(c) - (stage_seconds(c) if key in seen else 0.0)
+        total += run_seconds(c, cal) - (stage_seconds(c, cal) if key in seen else 0.0)
         seen.add(key)
     return total
 

@@ -49,6 +49,7 @@ class SweepReport:
     dashboard: str | None = None
     elapsed: float = 0.0
     counts: dict[str, int] = field(default_factory=dict)  # catalog counts at the end
+    times: str | None = None  # estimated against measured one-core time of the runs done in this call
 
     @property
     def catalog(self) -> Path:
@@ -102,10 +103,11 @@ def _ordered(todo: list[str], configs: dict, order: str) -> list[str]:
     """``todo`` in ``order``, then the first run of every point (initial state) moved to the front, so
     that the other seeds of a point start from the stages it stores (``protocol.initial_states``)."""
     from ..protocol.initial_states import initial_state_key
-    from .estimate import run_seconds
+    from .estimate import load_calibration, run_seconds
 
     if order != "file":
-        cost = {h: run_seconds(configs[h]) for h in todo}
+        cal = load_calibration()
+        cost = {h: run_seconds(configs[h], cal) for h in todo}
         todo = sorted(todo, key=lambda h: cost[h], reverse=(order == "long"))  # stable: file order among equals
     seen: set[str] = set()
     first = []
@@ -186,6 +188,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         _execute(sweep, wanted, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report, workers,
                  scheduler, client, progress, log, task or execute_run)
         report.counts = catalog.counts()
+        report.times = _times(catalog, todo)
         report.elapsed = time.perf_counter() - t0
         return report
     finally:
@@ -194,15 +197,24 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         lock.release()
 
 
+def _times(catalog, hashes) -> str | None:
+    """The estimated against measured time line of the runs ``hashes`` (those done)."""
+    from .catalog import time_summary
+
+    df = catalog.frame()
+    return time_summary(df[df["hash"].isin(set(hashes))]) if not df.empty else None
+
+
 class _Eta:
     """Time left, from each run's estimated cost (tiltdem.sweeps.estimate) scaled by how long the
     finished runs really took: runs of one sweep differ by orders of magnitude (an instant avalanche
     against a run that extracts every sphere), so counting runs alone would mislead."""
 
     def __init__(self, configs: dict, todo, n_workers: int):
-        from .estimate import run_seconds
+        from .estimate import load_calibration, run_seconds
 
-        self.est = {h: run_seconds(configs[h]) for h in todo}
+        cal = load_calibration()
+        self.est = {h: run_seconds(configs[h], cal) for h in todo}
         self.done_est = 0.0
         self.done_wall = 0.0
         self.workers = max(1, n_workers)
@@ -261,7 +273,7 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
         fut = client.submit(task, cfg.model_dump_json(), str(runs_dir.resolve()), h, priority=rank[h],
                             key=f"tiltdem-run-{h}-{uuid.uuid4().hex[:8]}", pure=False)
         futures[fut] = h
-        catalog.mark_submitted(h)
+        catalog.mark_submitted(h, estimate=eta.est.get(h))
 
     running: set[str] = set()
     leftover = {name for name in os.listdir(runs_dir) if PARTIAL in name}  # kept to resume: not started yet
