@@ -28,7 +28,7 @@ from pathlib import Path
 def sweep_dict(n_runs: int, interval: float, extractions: int) -> dict:
     seeds = list(range(1, (n_runs + 1) // 2 + 1))
     return {"sweep": {"name": "bench", "seeds": seeds},
-            "base": {"scale": 1, "interval": interval, "max_extractions": extractions},
+            "base": {"scale": 1, "interval": interval, "max_extractions": extractions, "adaptive_interval": False},
             "grid": {"theta": [20.0, 25.0]}}
 
 

@@ -28,7 +28,9 @@ from tiltdem.sweeps.catalog import time_table
 from tiltdem.sweeps.keys import key_of_config, run_key
 from tiltdem.sweeps.sweep import WORKER_ENV
 
-TINY = {"scale": 1, "settle_time": 0.2, "shake_time": 0.2, "rest_time": 0.1, "interval": 0.3, "max_extractions": 5}
+# the fixed interval (shorter than the adaptive criterion allows): sweeps default to the adaptive one
+TINY = {"scale": 1, "settle_time": 0.2, "shake_time": 0.2, "rest_time": 0.1, "interval": 0.3, "max_extractions": 5,
+        "adaptive_interval": False}
 THETAS = [20.0, 30.0]
 SEEDS = [1, 2, 3]
 # a run that raises: at 80 deg the front row rolls over the fence faster than vmax (NumericalInstability)
@@ -39,7 +41,7 @@ COMPARED = ["hash", "status", "attempts", "folder", "theta", "scale", "seed", "N
 
 def tiny_toml(path: Path, name: str = "tiny", points: list[dict] | None = None, seeds=SEEDS) -> Path:
     lines = ["[sweep]", f'name = "{name}"', f"seeds = {list(seeds)}", "", "[base]"]
-    lines += [f"{k} = {v}" for k, v in TINY.items()]
+    lines += [f"{k} = {json.dumps(v)}" for k, v in TINY.items()]  # TOML's true/false
     if points is None:
         lines += ["", "[grid]", f"theta = {THETAS}"]
     for p in points or []:

@@ -17,6 +17,11 @@ A sweep file is TOML::
     [[points]]                     # and/or explicit points (each merged over [base], times the grid)
     mu = 0.5
 
+Sweeps run the adaptive interval unless the file says otherwise: ``SWEEP_DEFAULTS`` is applied
+under ``[base]``, so ``adaptive_interval = false`` in ``[base]`` (or a grid or point) gives the
+paper's fixed interval (docs/sweeps.md, "Protocol"). A sweep whose ``interval`` is shorter than the
+adaptive criterion's ``rest_min_time + rest_window`` must say which it wants.
+
 ``[[grid]]`` (an array of tables) gives a union of several grids. The runs are
 ``base | point | grid combination`` (a parameter may not be in both a point and a grid), for every
 point (or none), every combination of every grid (or none) and every seed; duplicates (same full
@@ -37,6 +42,9 @@ from ..errors import ConfigError
 from .keys import run_key
 
 SWEEP_KEYS = {"name", "seeds", "out", "description", "retries"}
+# what a sweep's runs get unless its file says otherwise; the single run's defaults (RunConfig) are
+# the paper's. Why the adaptive interval: docs/performance.md, "The adaptive interval".
+SWEEP_DEFAULTS: dict[str, Any] = {"adaptive_interval": True}
 
 
 @dataclass
@@ -124,13 +132,17 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
     for point in points or [{}]:
         for combo in combos:
             for seed in seeds:
-                values = {**base, **point, **combo, "seed": seed}
+                given = {**base, **point, **combo, "seed": seed}
+                values = {**SWEEP_DEFAULTS, **given}
                 try:
                     cfg = RunConfig.build(**values)
                 except ConfigError as exc:
                     shown = ", ".join(f"{k}={v}" for k, v in {**point, **combo}.items())
-                    raise ConfigError(exc.parameter, f"{str(exc).split(': ', 1)[1]} (in the run {shown or 'base'}, "
-                                                     f"seed {seed})") from None
+                    why = str(exc).split(': ', 1)[1]
+                    if "adaptive_interval" not in given and values.get("adaptive_interval"):
+                        why += (" (sweeps use the adaptive interval unless the file says otherwise: set "
+                                "adaptive_interval = false in [base] for the fixed interval)")
+                    raise ConfigError(exc.parameter, f"{why} (in the run {shown or 'base'}, seed {seed})") from None
                 h = run_key(cfg)
                 if h not in seen:
                     seen.add(h)

@@ -1,0 +1,160 @@
+"""The whole shipped campaign's one-core time, old path against new defaults, extrapolated from a
+measured sample, lever by lever.
+
+    python benchmarks/bench_campaign.py [--extractions 4] [--seeds 2] [--workers 1] [--out benchmarks/results/campaign.md]
+
+The sample (fixed): every scale 1-5, theta = 12 deg (no avalanche) and 20 deg (triggered), mu = 0.7,
+``--seeds`` seeds, each run stopped after ``--extractions`` extractions (a whole no-avalanche run at
+2370 spheres takes hours on the old path); instant avalanches cost their stages only, which the
+sample measures at every scale. Two paths, run side by side, alternating per run:
+
+* **old**: the paper's fixed 3 s interval, every run computing its own stages;
+* **new**: the sweep defaults (``sweeps.spec.SWEEP_DEFAULTS``: the adaptive interval), the stages
+  computed once per point and shared (``protocol.initial_states``).
+
+From the sample: the measured one-core rate per N0 (particle-steps per wall second, both paths'
+runs) becomes a ``sweeps.estimate.Calibration``, with which the shipped sweeps' runs are costed
+(``sweeps.estimate``: stages, the interval's simulated length, the number of extractions by regime),
+one lever at a time: old; + shared initial states; + the adaptive interval; + sleeping spheres (not
+built: said so). The sample's own measured times are printed beside their estimates, so the
+calibration can be judged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "src"))
+
+from tiltdem.config import RunConfig  # noqa: E402
+from tiltdem.model import PAPER_LOWER_CRITICAL_ANGLE  # noqa: E402
+from tiltdem.sweeps.estimate import Calibration, human, run_seconds, sweep_seconds  # noqa: E402
+from tiltdem.sweeps.spec import SWEEP_DEFAULTS, load_sweep  # noqa: E402
+
+SCALES = (1, 2, 3, 4, 5)
+THETAS = (12.0, 20.0)
+BAR_HOURS = 12.0
+
+
+def one_run(values: dict, store: str | None) -> dict:
+    """Run one config (``store``: the shared initial states, or None to compute the stages); its
+    measured wall time without compiling, steps and simulated time."""
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    from tiltdem.protocol.experiment import run_experiment
+    from tiltdem.protocol.initial_states import InitialStates
+
+    cfg = RunConfig.build(**values)
+    res = run_experiment(cfg, initial_state=InitialStates(store) if store else None)
+    s = res.summary
+    return {"values": values, "wall": s["wall_time"] - (s.get("compile_time") or 0.0), "steps": s["steps"],
+            "sim_time": s["sim_time"], "n_extractions": s["n_extractions"], "n0": cfg.n0,
+            "shared": bool(store), "adaptive": cfg.adaptive_interval}
+
+
+def shipped_runs() -> list[list[RunConfig]]:
+    """The shipped campaign: the runs of every sweep file but the demo ones, as shipped."""
+    files = sorted(glob.glob(str(HERE.parent / "sweeps" / "*.toml")))
+    return [load_sweep(f).runs for f in files if not Path(f).stem.startswith(("quick", "fig2b-small"))]
+
+
+def as_old(cfg: RunConfig) -> RunConfig:
+    return cfg.model_copy(update={"adaptive_interval": False})
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--extractions", type=int, default=4, help="extractions per sample run (default 4)")
+    ap.add_argument("--seeds", type=int, default=2, help="seeds per sample point (default 2)")
+    ap.add_argument("--scales", type=int, nargs="+", default=list(SCALES))
+    ap.add_argument("--workers", type=int, default=1, help="sample runs at once (default 1: one core each)")
+    ap.add_argument("--out", default=None, help="also write the report here (Markdown)")
+    args = ap.parse_args(argv)
+
+    store = tempfile.mkdtemp(prefix="tiltdem-campaign-states-")
+    jobs = []  # alternating old and new per run, so that machine load hits both alike
+    for scale in args.scales:
+        for theta in THETAS:
+            for seed in range(1, args.seeds + 1):
+                base = {"scale": scale, "theta": theta, "seed": seed, "max_extractions": args.extractions}
+                jobs.append(({**base, "adaptive_interval": False}, None))
+                jobs.append(({**base, **SWEEP_DEFAULTS}, store))
+    t0 = time.perf_counter()
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
+        # the new path's stages, once per point, before its seeds (as a sweep orders them)
+        firsts = [(v, s) for v, s in jobs if s and v["seed"] == 1]
+        stage_rows = list(pool.map(one_run, *zip(*[({**v, "max_extractions": 0}, s) for v, s in firsts])))
+        rows = list(pool.map(one_run, *zip(*jobs)))
+    elapsed = time.perf_counter() - t0
+
+    lines = [f"# Campaign benchmark ({time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} cores, "
+             f"load {os.getloadavg()[0]:.1f} at the end; sample took {human(elapsed)} on {args.workers} worker(s))", ""]
+    lines.append(f"Sample: scales {args.scales}, theta {list(THETAS)} deg, {args.seeds} seed(s), "
+                 f"{args.extractions} extractions each; new path = {SWEEP_DEFAULTS} + shared initial states.")
+    lines.append("")
+    lines.append("| N0 | old: wall [s] | new: wall [s] (stages once per point) | old/new | rate [M particle-steps/s] |")
+    lines.append("|---|---|---|---|---|")
+    rates = {}
+    for scale in args.scales:
+        n0 = RunConfig.build(scale=scale).n0
+        old = [r for r in rows if r["n0"] == n0 and not r["shared"]]
+        new = [r for r in rows if r["n0"] == n0 and r["shared"]]
+        stages = [r for r in stage_rows if r["n0"] == n0]
+        w_old = sum(r["wall"] for r in old)
+        w_new = sum(r["wall"] for r in new) + sum(r["wall"] for r in stages)
+        every = old + new + stages
+        rates[n0] = sum(r["steps"] * r["n0"] for r in every) / sum(r["wall"] for r in every)
+        lines.append(f"| {n0} | {w_old:.1f} | {w_new:.1f} | {w_old / w_new:.2f}x | {rates[n0] / 1e6:.2f} |")
+    cal = Calibration(rates=rates, machine=f"this machine, {os.cpu_count()} cores", date=time.strftime("%Y-%m-%d"),
+                      source="measured")
+    est_old = sum(run_seconds(RunConfig.build(**r["values"]), cal) for r in rows if not r["shared"])
+    meas_old = sum(r["wall"] for r in rows if not r["shared"])
+    sample_new = [RunConfig.build(**r["values"]) for r in rows if r["shared"]]
+    est_new = sweep_seconds(sample_new, cal)
+    meas_new = sum(r["wall"] for r in rows if r["shared"]) + sum(r["wall"] for r in stage_rows)
+    lines.append("")
+    lines.append(f"The sample against its estimate (this calibration): old path estimated {est_old:.0f} s, measured "
+                 f"{meas_old:.0f} s; new path estimated {est_new:.0f} s, measured {meas_new:.0f} s (the estimate "
+                 "takes the adaptive interval's whole-run mean length, longer than these early, quiet intervals).")
+
+    sweeps = shipped_runs()
+    everything = [c for runs in sweeps for c in runs]
+    old = sum(run_seconds(as_old(c), cal) for c in everything) / 3600
+    shared = sum(sweep_seconds([as_old(c) for c in runs], cal) for runs in sweeps) / 3600
+    adaptive = sum(sweep_seconds([c.model_copy(update=SWEEP_DEFAULTS) for c in runs], cal) for runs in sweeps) / 3600
+    lines.append("")
+    lines.append(f"## The shipped campaign ({len(everything)} runs in {len(sweeps)} sweep files), one core, "
+                 f"extrapolated with the sample's rates")
+    lines.append("")
+    lines.append("| path | one-core hours | gain of this lever | gain so far |")
+    lines.append("|---|---|---|---|")
+    lines.append(f"| old: fixed 3 s, stages per run | {old:.1f} | - | 1x |")
+    lines.append(f"| + shared initial states | {shared:.1f} | {old / shared:.2f}x | {old / shared:.2f}x |")
+    lines.append(f"| + the adaptive interval (sweep default) | {adaptive:.1f} | {shared / adaptive:.2f}x | "
+                 f"{old / adaptive:.2f}x |")
+    lines.append("| + sleeping spheres | not built | - | - |")
+    lines.append("")
+    verdict = "meets" if adaptive <= BAR_HOURS else "does not meet"
+    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar {verdict}.")
+    no_av = [c for c in everything if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
+    share = sum(run_seconds(c.model_copy(update=SWEEP_DEFAULTS), cal) for c in no_av) / 3600
+    lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
+                 f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
+    report = "\n".join(lines)
+    print(report)
+    if args.out:
+        Path(args.out).write_text(report + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
