@@ -25,6 +25,7 @@ from tiltdem.config import RunConfig
 from tiltdem.errors import ConfigError
 from tiltdem.sweeps import Catalog, load_sweep, parse_sweep, phase_table, run_sweep
 from tiltdem.sweeps.catalog import time_table
+from tiltdem.sweeps.estimate import run_seconds, sweep_seconds
 from tiltdem.sweeps.keys import key_of_config, run_key
 from tiltdem.sweeps.sweep import WORKER_ENV
 
@@ -386,6 +387,10 @@ def test_phases_figures_and_catalog_commands(reference, tmp_path, capsys):
     # every run was submitted with its estimate, and the catalog sets them against the measured times
     df = Catalog(folder).frame()
     assert df["estimate"].notna().all() and (df["estimate"] > 0).all()
+    # the first run of each point pays for its stages, the seeds after it start from them
+    runs = load_sweep(reference["toml"]).runs
+    assert df["estimate"].sum() == pytest.approx(sweep_seconds(runs))
+    assert sweep_seconds(runs) < sum(run_seconds(c) for c in runs)
     times = time_table(df)
     assert times["runs"].sum() == 6 and set(times["protocol"]) == {"fixed"}
     assert times["measured"].sum() == pytest.approx(df["wall_time"].sum())

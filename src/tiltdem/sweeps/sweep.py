@@ -210,11 +210,17 @@ class _Eta:
     finished runs really took: runs of one sweep differ by orders of magnitude (an instant avalanche
     against a run that extracts every sphere), so counting runs alone would mislead."""
 
-    def __init__(self, configs: dict, todo, n_workers: int):
-        from .estimate import load_calibration, run_seconds
+    def __init__(self, configs: dict, todo, n_workers: int, states: Path | None = None):
+        from ..protocol.initial_states import initial_state_key
+        from .estimate import load_calibration, run_seconds, stage_seconds
 
         cal = load_calibration()
-        self.est = {h: run_seconds(configs[h], cal) for h in todo}
+        self.est = {}
+        computed = {p.name for p in states.iterdir()} if states is not None and states.is_dir() else set()
+        for h in todo:  # the stages are paid by the first run of a point whose state is not stored yet
+            key = initial_state_key(configs[h])
+            self.est[h] = run_seconds(configs[h], cal) - (stage_seconds(configs[h], cal) if key in computed else 0.0)
+            computed.add(key)
         self.done_est = 0.0
         self.done_wall = 0.0
         self.workers = max(1, n_workers)
@@ -260,7 +266,7 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
 
         bar = tqdm(total=len(todo), unit="run", dynamic_ncols=True, desc=sweep.name,
                    bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}{postfix}]")
-    eta = _Eta(configs, todo, n_workers)
+    eta = _Eta(configs, todo, n_workers, runs_dir.parent / INITIAL_STATES)
     if bar:
         bar.set_postfix_str(eta.text(report, todo) + " (estimated)")
     futures: dict[Any, str] = {}
