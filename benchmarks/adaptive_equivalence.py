@@ -62,10 +62,8 @@ def run_config(scale: int, seed: int, theta: float, mu: float, fields: dict) -> 
 
 def one_run(scale: int, seed: int, theta: float, mu: float, variant: str, fields: dict, states: str) -> dict:
     cfg = run_config(scale, seed, theta, mu, fields)
-    t0 = time.perf_counter()
     res = run_experiment(cfg, initial_state=InitialStates(states))  # no run folder: only the summaries
-    s = {k: res.summary.get(k) for k in KEYS}
-    s["wall_time"] = time.perf_counter() - t0
+    s = {k: res.summary.get(k) for k in KEYS}  # wall_time: the run's, without compiling
     s.update(scale=scale, seed=seed, theta=theta, mu=mu, variant=variant,
              protocol="adaptive" if cfg.adaptive_interval else "fixed", fields=fields)
     s["rows"] = {"n": [r["n"] for r in res.rows], "t": [r["t"] for r in res.rows],
@@ -106,7 +104,7 @@ def permutation_tests(a: np.ndarray, b: np.ndarray, rounds: int = 20000, seed: i
 
 
 def variant_of(row: dict) -> str:
-    return row.get("variant", row["protocol"])  # rows of the first studies had no variant
+    return row["variant"] if "variant" in row else row["protocol"]  # rows of the first studies had no variant
 
 
 def point_of(row: dict) -> tuple:
@@ -200,8 +198,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="benchmarks/results/adaptive_equivalence.json")
     args = ap.parse_args(argv)
     variants = {"fixed": {"adaptive_interval": False}}
-    if not args.no_default_variant:
-        variants["adaptive"] = {"adaptive_interval": True, **parse_fields(",".join(args.set))}
+    if not args.no_default_variant:  # named after its --set fields, so that studies of two criteria never mix
+        name = "adaptive" + (f"({','.join(args.set)})" if args.set else "")
+        variants[name] = {"adaptive_interval": True, **parse_fields(",".join(args.set))}
     for text in args.variant:
         name, _, fields = text.partition(":")
         variants[name] = {"adaptive_interval": True, **parse_fields(fields)}

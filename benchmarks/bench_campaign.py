@@ -55,7 +55,7 @@ def one_run(values: dict, store: str | None) -> dict:
     cfg = RunConfig.build(**values)
     res = run_experiment(cfg, initial_state=InitialStates(store) if store else None)
     s = res.summary
-    return {"values": values, "wall": s["wall_time"] - (s.get("compile_time") or 0.0), "steps": s["steps"],
+    return {"values": values, "wall": s["wall_time"], "steps": s["steps"],  # wall_time leaves compiling out
             "sim_time": s["sim_time"], "n_extractions": s["n_extractions"], "n0": cfg.n0,
             "shared": bool(store), "adaptive": cfg.adaptive_interval}
 
@@ -66,8 +66,13 @@ def shipped_runs() -> list[list[RunConfig]]:
     return [load_sweep(f).runs for f in files if not Path(f).stem.startswith(("quick", "fig2b-small"))]
 
 
+def with_fields(cfg: RunConfig, **fields) -> RunConfig:
+    """``cfg`` with ``fields`` changed, validated."""
+    return RunConfig.build(**{**cfg.model_dump(), **fields})
+
+
 def as_old(cfg: RunConfig) -> RunConfig:
-    return cfg.model_copy(update={"adaptive_interval": False})
+    return with_fields(cfg, adaptive_interval=False)
 
 
 def main(argv=None) -> int:
@@ -111,7 +116,9 @@ def main(argv=None) -> int:
         stages = [r for r in stage_rows if r["n0"] == n0]
         w_old = sum(r["wall"] for r in old)
         w_new = sum(r["wall"] for r in new) + sum(r["wall"] for r in stages)
-        every = old + new + stages
+        # the rate from the runs that computed every step they count (a shared run's steps include
+        # the stored stages' steps, which it did not compute)
+        every = old + stages
         rates[n0] = sum(r["steps"] * r["n0"] for r in every) / sum(r["wall"] for r in every)
         lines.append(f"| {n0} | {w_old:.1f} | {w_new:.1f} | {w_old / w_new:.2f}x | {rates[n0] / 1e6:.2f} |")
     cal = Calibration(rates=rates, machine=f"this machine, {os.cpu_count()} cores", date=time.strftime("%Y-%m-%d"),
@@ -124,13 +131,15 @@ def main(argv=None) -> int:
     lines.append("")
     lines.append(f"The sample against its estimate (this calibration): old path estimated {est_old:.0f} s, measured "
                  f"{meas_old:.0f} s; new path estimated {est_new:.0f} s, measured {meas_new:.0f} s (the estimate "
-                 "takes the adaptive interval's whole-run mean length, longer than these early, quiet intervals).")
+                 "takes the adaptive interval's whole-run mean length, longer than these early, quiet intervals, "
+                 "and its paper n_c for the regime).")
 
     sweeps = shipped_runs()
     everything = [c for runs in sweeps for c in runs]
     old = sum(run_seconds(as_old(c), cal) for c in everything) / 3600
     shared = sum(sweep_seconds([as_old(c) for c in runs], cal) for runs in sweeps) / 3600
-    adaptive = sum(sweep_seconds([c.model_copy(update=SWEEP_DEFAULTS) for c in runs], cal) for runs in sweeps) / 3600
+    # the shipped runs as loaded: sweep defaults applied (the file's own settings win)
+    adaptive = sum(sweep_seconds(runs, cal) for runs in sweeps) / 3600
     lines.append("")
     lines.append(f"## The shipped campaign ({len(everything)} runs in {len(sweeps)} sweep files), one core, "
                  f"extrapolated with the sample's rates")
@@ -146,7 +155,7 @@ def main(argv=None) -> int:
     verdict = "meets" if adaptive <= BAR_HOURS else "does not meet"
     lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar {verdict}.")
     no_av = [c for c in everything if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
-    share = sum(run_seconds(c.model_copy(update=SWEEP_DEFAULTS), cal) for c in no_av) / 3600
+    share = sum(run_seconds(c, cal) for c in no_av) / 3600
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
     report = "\n".join(lines)

@@ -36,6 +36,12 @@ AVALANCHE = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time
 STILL = dict(scale=1, theta=10.0, settle_time=0.2, shake_time=0.2, rest_time=0.1, interval=0.3, max_extractions=2)
 
 
+# the tests estimate with the reference calibration, never with this machine's (~/.cache) or a
+# broken one: a path with no file (tests of calibrate point it elsewhere with monkeypatch)
+os.environ["TILTDEM_CALIBRATION"] = str(Path(os.environ.get("TMPDIR", "/tmp")) / f"tiltdem-tests-{os.getpid()}"
+                                        / "no-calibration.json")
+
+
 def pytest_configure(config):
     """Fresh kernel caches and the threading layer's priority before any test calls a kernel (some
     call them directly, without a Scene; numerics.prepare_kernels)."""

@@ -171,3 +171,14 @@ def test_a_reader_that_leaves_early_gets_no_traceback():
     proc.stdout.close()  # the reader is gone before the first line
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141 and err == "", err
+
+
+@pytest.mark.unit
+def test_a_broken_pipe_that_is_not_stdout_is_an_error(monkeypatch):
+    """Only a closed stdout is quiet: a BrokenPipeError from another pipe (a socket, a FIFO) is raised."""
+    def broken(args):
+        raise BrokenPipeError("a socket")
+
+    monkeypatch.setattr("tiltdem.cli.sweeps.cmd_catalog", broken)
+    with pytest.raises(BrokenPipeError):
+        main(["catalog", "anywhere"])

@@ -518,7 +518,8 @@ def test_calibration_rates_interpolate_and_fall_back_to_the_reference(tmp_path, 
     stale = load_calibration()
     assert stale.rates == REFERENCE.rates and "another engine" in stale.notes[0]
     path.write_text("{not json")
-    assert load_calibration() is REFERENCE
+    broken = load_calibration()
+    assert broken.rates == REFERENCE.rates and "unreadable" in broken.notes[0]
 
 
 def test_calibrate_measures_this_build_and_the_dry_run_uses_it(tmp_path, monkeypatch, capsys):
@@ -747,3 +748,40 @@ def test_a_completed_partial_left_unrenamed_is_kept_not_run_again(interrupted, t
         assert clear_partials(runs) == {"kept": 1, "removed": 0}
     assert sorted(p.name for p in runs.iterdir()) == [key]
     assert json.loads((runs / key / "summary.json").read_text()) == before  # the same run, not a new one
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("rates", [[1, 2], {}, {"90": 0}, {"90": -1}, {"90": "fast"}, {"0": 1e6}])
+def test_a_broken_calibration_file_falls_back_to_the_reference(rates, tmp_path, monkeypatch):
+    """A calibration file with no usable rates (not a table, empty, zero, negative, not a number, N0
+    = 0) never breaks a sweep: the reference is used and the note names the file."""
+    from tiltdem.numerics import engine_fingerprint
+    from tiltdem.sweeps.estimate import REFERENCE, load_calibration
+
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps({"rates": rates, "machine": "m", "date": "d", "engine": engine_fingerprint()}))
+    monkeypatch.setenv("TILTDEM_CALIBRATION", str(path))
+    cal = load_calibration()
+    assert cal.rates == REFERENCE.rates and str(path) in cal.notes[0] and "unreadable" in cal.notes[0]
+
+
+@pytest.mark.unit
+def test_the_adaptive_hint_is_given_only_for_the_interval_it_concerns():
+    with pytest.raises(ConfigError) as short:
+        parse_sweep({"base": {"interval": 0.3}})
+    assert "adaptive_interval = false" in str(short.value)
+    with pytest.raises(ConfigError) as steep:
+        parse_sweep({"base": {"theta": 95}})
+    assert steep.value.parameter == "theta" and "adaptive" not in str(steep.value)
+    assert not parse_sweep({"base": {"interval": 0.3, "adaptive_interval": False}}).runs[0].adaptive_interval
+    assert parse_sweep({"base": {}}).runs[0].adaptive_interval  # the sweeps' default
+
+
+@pytest.mark.unit
+def test_max_extractions_that_stop_a_run_before_its_avalanche_charge_no_avalanche():
+    from tiltdem.sweeps.estimate import adaptive_quiet_interval, run_particle_steps, stage_particle_steps
+
+    cfg = RunConfig.build(scale=3, theta=20.0, adaptive_interval=True, max_extractions=4)
+    extractions = run_particle_steps(cfg) - stage_particle_steps(cfg)
+    per = adaptive_quiet_interval(cfg) / cfg.dt
+    assert extractions == pytest.approx(per * sum(cfg.n0 - k for k in range(1, 5)))

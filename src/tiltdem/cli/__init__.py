@@ -31,6 +31,25 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return args.handler(args)
-    except BrokenPipeError:  # `tiltdem sweep F --dry-run | head`: the reader left; stop quietly
+    except BrokenPipeError:
+        if not _stdout_reader_gone():
+            raise  # another pipe (a socket, a FIFO given as a file): a real error
+        # `tiltdem sweep F --dry-run | head`: the reader of stdout left; stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's flush at exit would fail too
         return 141  # 128 + SIGPIPE, what a shell reports for a command killed by the broken pipe
+
+
+def _stdout_reader_gone() -> bool:
+    """True when stdout is a pipe whose reader has closed it (poll reports an error on its write
+    end); True also where poll is missing (Windows), where a closed stdout is the likely cause."""
+    try:
+        import select
+
+        poller = select.poll()
+    except (ImportError, AttributeError):
+        return True
+    try:
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+    except (OSError, ValueError):
+        return False

@@ -65,7 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "user cache (sweeps.estimate.calibration_path()); `tiltdem sweep --dry-run` and "
                                    "the sweep's ETA use them. About a minute; run it on an idle machine.")
     k.add_argument("--scales", type=int, nargs="+", default=[1, 2, 3, 4, 5],
-                   help="scales to time (default 1 2 3 4 5; others are interpolated in log N0)")
+                   help="scales to time (default 1 2 3 4 5; between them the rate is interpolated in log N0, "
+                        "outside them held at the nearest)")
     k.set_defaults(handler=cmd_calibrate)
 
     p = sub.add_parser("phases", help="regime of each (theta, W/d, mu) point of sweeps",
@@ -128,7 +129,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         cal = load_calibration()
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
               f"estimated {human(sweep_seconds(sweep.runs, cal))} on one core")
-        print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''})")
+        print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''}; each run's time below "
+              "counts its stages, the total counts them once per point)")
         for cfg in sweep.runs:
             d = cfg.model_dump()
             protocol = "adaptive" if cfg.adaptive_interval else "fixed"
@@ -159,7 +161,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if bad:
         return fail(f"scales: {bad[0]} is not a scale in [1, 50]")
     print(f"timing a short protocol on one core at scale(s) {' '.join(map(str, args.scales))}:")
-    cal = calibrate(tuple(args.scales))
+    try:
+        cal = calibrate(tuple(args.scales))
+    except OSError as exc:
+        return fail(f"calibration: cannot write {calibration_path()}: {exc.strerror or exc}")
     for note in cal.notes:
         print(f"warning: {note}", file=sys.stderr)
     print(f"wrote {calibration_path()} ({cal.describe()})")

@@ -338,18 +338,19 @@ def shown_table(df):
 
 def time_table(df):
     """Estimated against measured one-core wall time of the done runs, per N0, protocol and regime:
-    columns N0, protocol, regime, runs, estimated [s], measured [s], measured/estimated. Runs with no
-    stored estimate (catalogs of an older tiltdem) are left out."""
+    columns N0, protocol, regime, runs, estimated [s], measured [s], ratio (measured/estimated). Runs
+    with no stored estimate (catalogs of an older tiltdem) are left out."""
     import pandas as pd
 
     cols = ["N0", "protocol", "regime", "runs", "estimated", "measured", "ratio"]
     if df.empty or "estimate" not in df:
         return pd.DataFrame(columns=cols)
     done = df[(df["status"] == "done") & df["estimate"].notna() & df["wall_time"].notna()]
-    done = done.assign(protocol=protocol_names(done), regime=done["regime"].fillna("undecided"))
+    protocol = protocol_names(done) if "adaptive_interval" in done else "fixed"
+    done = done.assign(protocol=protocol, regime=done["regime"].fillna("undecided"))
     if done.empty:
         return pd.DataFrame(columns=cols)
-    g = done.groupby(["N0", "protocol", "regime"], as_index=False).agg(
+    g = done.groupby(["N0", "protocol", "regime"], as_index=False, dropna=False).agg(
         runs=("hash", "size"), estimated=("estimate", "sum"), measured=("wall_time", "sum"))
     g["ratio"] = g["measured"] / g["estimated"]
     return g[cols]

@@ -39,9 +39,10 @@ from ..model import PAPER_LOWER_CRITICAL_ANGLE, paper_n_c
 # default criterion (rest_min_time = rest_window = 0.3 s): (sim_time - stages - the avalanche's 3 s)
 # / (n - 1) over the studies' runs at theta = 20 deg (benchmarks/results/adaptive_min0.3.jsonl:
 # 30 seeds at 90, 10 at 372; adaptive_s3_paired.jsonl: 846). Most intervals end at the earliest,
-# 0.32 s; slow slides make the mean longer. Scaled with rest_min_time + rest_window for other criteria.
+# 0.32 s; slow slides make the mean longer. An interval ends at about max(rest_min_time, the first
+# check at rest + rest_window), so other criteria scale it by max(rest_min_time, rest_window).
 ADAPTIVE_QUIET = {90: 0.396, 372: 0.567, 846: 0.46}
-ADAPTIVE_EARLIEST = 0.6  # rest_min_time + rest_window of the criterion ADAPTIVE_QUIET was measured with [s]
+ADAPTIVE_EARLIEST = 0.3  # max(rest_min_time, rest_window) of the criterion ADAPTIVE_QUIET was measured with [s]
 
 
 @dataclass
@@ -93,19 +94,28 @@ def calibration_path() -> Path:
 
 
 def load_calibration() -> Calibration:
-    """This machine's calibration when one was measured with this engine, else ``REFERENCE``."""
+    """This machine's calibration when one was measured with this engine, else ``REFERENCE`` (with a
+    note saying why when there is a file)."""
     from ..numerics import engine_fingerprint
 
     path = calibration_path()
+    if not path.exists():
+        return REFERENCE
     try:
         data = json.loads(path.read_text())
-        cal = Calibration(**{**data, "rates": {int(k): float(v) for k, v in data["rates"].items()}})
-    except (OSError, ValueError, TypeError, KeyError):
-        return REFERENCE
+        rates = {int(k): float(v) for k, v in data["rates"].items()}
+        if not rates or not all(math.isfinite(v) and v > 0 for v in rates.values()) or min(rates) < 1:
+            raise ValueError("rates must be positive numbers per N0 >= 1")
+        cal = Calibration(**{**data, "rates": rates})
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        return _reference_because(f"{path} is unreadable ({type(exc).__name__}: {exc}): run `tiltdem calibrate` again")
     if cal.engine != engine_fingerprint():
-        return Calibration(**{**asdict(REFERENCE), "notes": [f"{path} was measured with another engine: "
-                                                             "run `tiltdem calibrate` again"]})
+        return _reference_because(f"{path} was measured with another engine: run `tiltdem calibrate` again")
     return cal
+
+
+def _reference_because(note: str) -> Calibration:
+    return Calibration(**{**asdict(REFERENCE), "notes": [note]})
 
 
 def measure_rate(scale: int, particle_steps: float = 2e7) -> tuple[int, float]:
@@ -119,11 +129,8 @@ def measure_rate(scale: int, particle_steps: float = 2e7) -> tuple[int, float]:
     seconds = min(5.0, max(0.6, particle_steps * dt / n0))
     cfg = RunConfig.build(scale=scale, settle_time=seconds, shake_time=0.0, rest_time=0.0, interval=0.1,
                           max_extractions=2, threads=1)
-    res = run_experiment(cfg)
-    s = res.summary
-    wall = s["wall_time"] - (s.get("compile_time") or 0.0)
-    steps = s["steps"]
-    return cfg.n0, cfg.n0 * steps / wall  # two extractions of 90-2370 spheres: N0 is within 0.3 %
+    s = run_experiment(cfg).summary
+    return cfg.n0, cfg.n0 * s["steps"] / s["wall_time"]  # wall_time leaves compiling out; N0 is within 0.3 %
 
 
 def calibrate(scales=(1, 2, 3, 4, 5), report=print) -> Calibration:
@@ -133,13 +140,12 @@ def calibrate(scales=(1, 2, 3, 4, 5), report=print) -> Calibration:
 
     warm_up_kernels(RunConfig.build(scale=1))
     rates = {}
-    load0 = os.getloadavg()[0]
+    load = os.getloadavg()[0]  # before this process's own work counts in it
     for scale in scales:
         t0 = time.perf_counter()
         n0, r = measure_rate(scale)
         rates[n0] = r
         report(f"  N0 = {n0:5d}: {r / 1e6:.2f} M particle-steps/s ({time.perf_counter() - t0:.1f} s)")
-    load = max(load0, os.getloadavg()[0])
     notes = []
     if load > (os.cpu_count() or 1) - 0.5:
         notes.append(f"measured on a busy machine (load {load:.1f} on {os.cpu_count()} cores): estimates are slow")
@@ -172,7 +178,7 @@ def adaptive_quiet_interval(cfg: RunConfig) -> float:
     hi = min(k for k in known if k >= n0)
     w = 0.0 if hi == lo else (math.log(n0) - math.log(lo)) / (math.log(hi) - math.log(lo))
     measured = ADAPTIVE_QUIET[lo] * (1 - w) + ADAPTIVE_QUIET[hi] * w
-    return min(cfg.interval, measured * (cfg.rest_min_time + cfg.rest_window) / ADAPTIVE_EARLIEST)
+    return min(cfg.interval, measured * max(cfg.rest_min_time, cfg.rest_window) / ADAPTIVE_EARLIEST)
 
 
 def stage_particle_steps(cfg: RunConfig) -> float:
@@ -183,7 +189,8 @@ def run_particle_steps(cfg: RunConfig) -> float:
     """Expected particle-steps of one run, its stages included."""
     n0 = cfg.n0
     n = expected_extractions(cfg)
-    triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n < n0
+    # an avalanche is expected unless below the lower critical angle or max_extractions stops it first
+    triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n == paper_n_c(n0)
     per = adaptive_quiet_interval(cfg) if cfg.adaptive_interval else cfg.interval
     extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1))  # sum over k = 1..n of N0 - k
     if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap

@@ -139,7 +139,8 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
                 except ConfigError as exc:
                     shown = ", ".join(f"{k}={v}" for k, v in {**point, **combo}.items())
                     why = str(exc).split(': ', 1)[1]
-                    if "adaptive_interval" not in given and values.get("adaptive_interval"):
+                    if ("adaptive_interval" not in given and values.get("adaptive_interval")
+                            and exc.parameter in ("interval", "rest_min_time", "rest_window")):
                         why += (" (sweeps use the adaptive interval unless the file says otherwise: set "
                                 "adaptive_interval = false in [base] for the fixed interval)")
                     raise ConfigError(exc.parameter, f"{why} (in the run {shown or 'base'}, seed {seed})") from None
