@@ -4,7 +4,8 @@ Runs the paper's fixed interval and one or more adaptive variants for the same s
 draws the same extraction order while the same spheres are inside) at one or more points (scale, θ,
 μ), and compares each variant's distributions with the fixed one's: n_c, z_c, z_0, n_s and r_m
 (means with standard errors, a two-sample permutation test on the means, a Kolmogorov-Smirnov
-statistic with its permutation p-value, the paired per-seed differences) and the regime fractions.
+statistic with its permutation p-value, the paired per-seed differences with a sign-flip
+permutation test) and the regime fractions.
 Speed-up = sum of fixed times / sum of the variant's, in simulated and in wall time.
 
 Every run of a point starts from one shared initial state (``--initial-states``; the same bits as
@@ -103,6 +104,18 @@ def permutation_tests(a: np.ndarray, b: np.ndarray, rounds: int = 20000, seed: i
     return (hits_d + 1) / (rounds + 1), ks_obs, (hits_ks + 1) / (rounds + 1)
 
 
+def paired_test(diff: np.ndarray, rounds: int = 20000, seed: int = 0) -> float:
+    """p of |mean paired difference| under random sign flips of the per-seed differences (the
+    paired test: each seed is its own control, which the two-sample tests ignore)."""
+    rng = np.random.default_rng(seed)
+    d_obs = abs(diff.mean())
+    if d_obs == 0:
+        return 1.0
+    signs = rng.choice([-1.0, 1.0], size=(rounds, len(diff)))
+    hits = int((np.abs((signs * diff).mean(axis=1)) >= d_obs - 1e-12).sum())
+    return (hits + 1) / (rounds + 1)
+
+
 def variant_of(row: dict) -> str:
     return row["variant"] if "variant" in row else row["protocol"]  # rows of the first studies had no variant
 
@@ -152,14 +165,14 @@ def summarise(rows: list[dict]) -> str:
                 lines.append("first extraction where the two runs part (sphere or z_mean to 1e-3), per seed: "
                              + ", ".join(f"{s}: {'never' if p is None else p}" for s, p in zip(seeds, parts)))
             lines.append(f"| quantity | fixed mean ± s.e. | {variant} mean ± s.e. | p (means) | KS | p (KS) "
-                         "| paired diff ± s.e. | same value |")
-            lines.append("|---|---|---|---|---|---|---|---|")
+                         "| paired diff ± s.e. | p (paired) | same value |")
+            lines.append("|---|---|---|---|---|---|---|---|---|")
             for key in COMPARED:
                 both = [s for s in seeds if fx[s].get(key) is not None and ad[s].get(key) is not None]
                 a = np.array([fx[s][key] for s in both], float)
                 b = np.array([ad[s][key] for s in both], float)
                 if len(both) < 2:
-                    lines.append(f"| {key} | - | - | - | - | - | - | {len(both)} runs with a value |")
+                    lines.append(f"| {key} | - | - | - | - | - | - | - | {len(both)} runs with a value |")
                     continue
                 if np.allclose(a, b):
                     p_m, ks, p_ks = 1.0, 0.0, 1.0
@@ -168,7 +181,8 @@ def summarise(rows: list[dict]) -> str:
                 diff = b - a
                 same = int(np.sum(np.isclose(a, b)))
                 lines.append(f"| {key} | {a.mean():.3f} ± {se(a):.3f} | {b.mean():.3f} ± {se(b):.3f} | {p_m:.3f} | "
-                             f"{ks:.2f} | {p_ks:.3f} | {diff.mean():+.3f} ± {se(diff):.3f} | {same}/{len(both)} |")
+                             f"{ks:.2f} | {p_ks:.3f} | {diff.mean():+.3f} ± {se(diff):.3f} | {paired_test(diff):.3f} | "
+                             f"{same}/{len(both)} |")
     return "\n".join(lines)
 
 

@@ -4,10 +4,11 @@ interval's rest window and behind any sleeping scheme.
     python benchmarks/motion_after_extraction.py [--scale 3] [--theta 20] [--extractions 10] [--out F.md]
 
 Runs the paper's fixed 3 s interval from the shared initial state and, every 0.01 s of every
-interval, counts the free spheres (in the scene, not the one being extracted) faster than 1e-3,
-1e-4, 1e-5 and 1e-6 m/s, and those whose contact force changed by more than 1e-3 m g since the
+interval, counts the free spheres (in the scene, not the one being extracted) faster than 1e-3
+... 1e-8 m/s, and those whose contact force changed by more than 1e-3 m g since the
 previous sample (a sphere at rest whose load is still being redistributed). Prints, per time since
-the extraction, the median and the largest count over the intervals.
+the extraction, the median and the largest count over the intervals, and how many intervals still
+had a sphere moving faster than each speed at 1 s and at the end (creep a short wait would miss).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from tiltdem.protocol.experiment import Experiment  # noqa: E402
 from tiltdem.protocol.initial_states import InitialStates  # noqa: E402
 from tiltdem.protocol.observers import Observer  # noqa: E402
 
-SPEEDS = (1e-3, 1e-4, 1e-5, 1e-6)  # m/s
+SPEEDS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)  # m/s
 FORCE_CHANGE = 1e-3  # of m g
 
 
@@ -89,6 +90,14 @@ def main(argv=None) -> int:
         ch = np.array(changed)
         cells = [f"{int(np.median(c[:, i]))} [{int(c[:, i].max())}]" for i in range(len(SPEEDS))]
         lines.append(f"| {t:g} | " + " | ".join(cells) + f" | {int(np.median(ch))} [{int(ch.max())}] |")
+    lines += ["", f"Intervals (of {len(motion.samples)}) with some free sphere faster than each speed:", "",
+              "| at t [s] | " + " | ".join(f"> {v:g} m/s" for v in SPEEDS) + " |", "|---" * (len(SPEEDS) + 1) + "|"]
+    for t in (0.3, 0.6, 1.0, 2.0, 2.99):
+        moving = np.zeros(len(SPEEDS), int)
+        for rows in motion.samples.values():
+            k = min(range(len(rows)), key=lambda i: abs(rows[i][0] - t))
+            moving += np.array(rows[k][1]) > 0
+        lines.append(f"| {t:g} | " + " | ".join(str(m) for m in moving) + " |")
     report = "\n".join(lines)
     print(report)
     if args.out:

@@ -186,11 +186,14 @@ def test_adaptive_interval(tmp_path):
     result = exp.run(tmp_path / "a")
     t = np.array([r["t"] for r in result.rows])
     gaps = np.diff(t)
-    # every interval lies between the minimum and the cap; on a pile at rest from the first check it
-    # ends as early as it can: after rest_min_time, and after the window counted from that check
+    # every interval lies between the earliest it can end (rest_min_time, and the window counted from
+    # the first check) and the cap, on the grid of the checks; the intervals before the avalanche's
+    # end well before the cap (this pile is below 1e-8 m/s within 0.1-0.3 s of an extraction)
     earliest = max(cfg.rest_min_time, cfg.rest_check_every + cfg.rest_window)
-    assert np.all(gaps >= cfg.rest_min_time - 1e-9) and np.all(gaps <= cfg.interval + 1e-9)
-    assert np.sum(np.isclose(gaps, earliest)) >= len(gaps) // 2
+    assert np.all(gaps >= earliest - 1e-9) and np.all(gaps <= cfg.interval + 1e-9)
+    checks = gaps / cfg.rest_check_every
+    assert np.allclose(checks, np.round(checks), atol=1e-6)
+    assert np.all(gaps[:-1] < 0.5 * cfg.interval)
     assert result.summary["protocol"] == "adaptive" and result.summary["regime"] == "triggered"
     # the same stages before the first extraction: the same pile as the fixed protocol's
     fixed = Experiment(RunConfig.build(**{**FAST, "interval": 3.0, "checkpoint_every": 0, "max_extractions": 0}))

@@ -489,15 +489,16 @@ def test_an_older_catalog_gets_the_new_columns(tmp_path):
 @pytest.mark.unit
 def test_the_estimate_knows_the_adaptive_interval():
     """The dry-run estimate of an adaptive run: its simulated time, particle-steps / N0 * dt, against
-    the measured runs of docs/performance.md (90 spheres: 10.5 s; 846 spheres: 35 s, both seed 1 at
-    20 deg) within 30 % (the estimate's n_c is the model's, not the run's), and far below the fixed run's."""
+    the mean simulated time of the equivalence studies' runs with the default criterion
+    (docs/performance.md; 90 spheres: 18.5 s over 30 seeds, 846 spheres: 79.2 s over 10, at 20 deg)
+    within 30 % (the estimate's n_c is the model's, not the runs'), and below the fixed run's."""
     from tiltdem.sweeps.estimate import REFERENCE, run_particle_steps, run_seconds
 
-    for scale, measured in ((1, 10.5), (3, 35.0)):
+    for scale, measured in ((1, 18.5), (3, 79.2)):
         cfg = RunConfig(scale=scale, adaptive_interval=True)
         simulated = run_particle_steps(cfg) / cfg.n0 * cfg.dt  # sphere-weighted: a little below
         assert 0.7 * measured < simulated < 1.3 * measured, (scale, simulated)
-        assert run_seconds(cfg, REFERENCE) < 0.4 * run_seconds(RunConfig(scale=scale), REFERENCE)
+        assert run_seconds(cfg, REFERENCE) < 0.6 * run_seconds(RunConfig(scale=scale), REFERENCE)
 
 
 @pytest.mark.unit
@@ -768,12 +769,12 @@ def test_a_broken_calibration_file_falls_back_to_the_reference(rates, tmp_path, 
 @pytest.mark.unit
 def test_the_adaptive_hint_is_given_only_for_the_interval_it_concerns():
     with pytest.raises(ConfigError) as short:
-        parse_sweep({"base": {"interval": 0.3}})
+        parse_sweep({"base": {"interval": 0.2}})  # shorter than rest_min_time + rest_window
     assert "adaptive_interval = false" in str(short.value)
     with pytest.raises(ConfigError) as steep:
         parse_sweep({"base": {"theta": 95}})
     assert steep.value.parameter == "theta" and "adaptive" not in str(steep.value)
-    assert not parse_sweep({"base": {"interval": 0.3, "adaptive_interval": False}}).runs[0].adaptive_interval
+    assert not parse_sweep({"base": {"interval": 0.2, "adaptive_interval": False}}).runs[0].adaptive_interval
     assert parse_sweep({"base": {}}).runs[0].adaptive_interval  # the sweeps' default
 
 

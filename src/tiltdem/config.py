@@ -108,13 +108,13 @@ class RunConfig(BaseModel):
                             json_schema_extra=_in("protocol"))
     adaptive_interval: bool = Field(False, description="extract as soon as the pile is at rest (rest_* criteria) [-]",
                                     json_schema_extra=_in("protocol"))
-    rest_min_time: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]",
+    rest_min_time: float = Field(0.15, gt=0.0, le=1e4, description="adaptive: never extract sooner than this after one [s]",
                                  json_schema_extra=_in("protocol"))
-    rest_window: float = Field(0.3, gt=0.0, le=1e4, description="adaptive: the rest criteria must hold this long [s]",
+    rest_window: float = Field(0.1, gt=0.0, le=1e4, description="adaptive: the rest criteria must hold this long [s]",
                                json_schema_extra=_in("protocol"))
-    rest_speed: float = Field(1e-3, gt=0.0, le=10.0, description="adaptive: fastest free sphere slower than this [m/s]",
+    rest_speed: float = Field(1e-8, gt=0.0, le=10.0, description="adaptive: fastest free sphere slower than this [m/s]",
                               json_schema_extra=_in("protocol"))
-    rest_kinetic_energy: float = Field(1e-10, gt=0.0, le=1.0,
+    rest_kinetic_energy: float = Field(1e-20, gt=0.0, le=1.0,
                                        description="adaptive: mean kinetic energy per sphere below this [J]",
                                        json_schema_extra=_in("protocol"))
     rest_check_every: float = Field(0.02, gt=0.0, le=1.0, description="adaptive: how often the criteria are checked "

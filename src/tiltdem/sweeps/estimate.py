@@ -35,14 +35,20 @@ from pathlib import Path
 from ..config import RunConfig
 from ..model import PAPER_LOWER_CRITICAL_ANGLE, paper_n_c
 
-# Mean simulated length [s] of an adaptive interval that is not the avalanche's, per N0, with the
-# default criterion (rest_min_time = rest_window = 0.3 s): (sim_time - stages - the avalanche's 3 s)
-# / (n - 1) over the studies' runs at theta = 20 deg (benchmarks/results/adaptive_min0.3.jsonl:
-# 30 seeds at 90, 10 at 372; adaptive_s3_paired.jsonl: 846). Most intervals end at the earliest,
-# 0.32 s; slow slides make the mean longer. An interval ends at about max(rest_min_time, the first
-# check at rest + rest_window), so other criteria scale it by max(rest_min_time, rest_window).
-ADAPTIVE_QUIET = {90: 0.396, 372: 0.567, 846: 0.46}
-ADAPTIVE_EARLIEST = 0.3  # max(rest_min_time, rest_window) of the criterion ADAPTIVE_QUIET was measured with [s]
+# Mean simulated length [s] of an adaptive interval that is not the avalanche's, per N0, for the
+# criteria measured: (sim_time - the 4 s of stages - the avalanche's 3 s) / (n - 1) over the
+# equivalence studies' runs at theta = 20 deg. Key: (rest_speed, rest_min_time, rest_window).
+# * the default criterion (1e-8 m/s, 0.15 s, 0.1 s): benchmarks/results/still_s1.jsonl (30 seeds at
+#   90), still_s2.jsonl (10 at 372), adaptive_s3_paired.jsonl (10 at 846): most intervals end within
+#   0.5-0.7 s, creeping piles take up to the cap;
+# * the first criterion (1e-3 m/s, 0.3 s, 0.3 s): adaptive_min0.3.jsonl (30 at 90, 10 at 372) and
+#   adaptive_s3_paired.jsonl (10 at 846).
+# Another criterion is estimated with the default's lengths, and never shorter than it can end.
+ADAPTIVE_QUIET = {
+    (1e-8, 0.15, 0.1): {90: 0.942, 372: 0.947, 846: 0.911},
+    (1e-3, 0.3, 0.3): {90: 0.396, 372: 0.567, 846: 0.544},
+}
+DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 
 
 @dataclass
@@ -171,14 +177,17 @@ def expected_extractions(cfg: RunConfig) -> int:
 
 
 def adaptive_quiet_interval(cfg: RunConfig) -> float:
-    """Mean simulated length [s] of a quiet adaptive interval at cfg's N0 and criterion (``ADAPTIVE_QUIET``)."""
-    known = sorted(ADAPTIVE_QUIET)
+    """Mean simulated length [s] of a quiet adaptive interval at cfg's N0 and criterion
+    (``ADAPTIVE_QUIET``, interpolated in log N0, held outside the measured sizes)."""
+    table = ADAPTIVE_QUIET.get((cfg.rest_speed, cfg.rest_min_time, cfg.rest_window), ADAPTIVE_QUIET[DEFAULT_CRITERION])
+    known = sorted(table)
     n0 = min(max(cfg.n0, known[0]), known[-1])
     lo = max(k for k in known if k <= n0)
     hi = min(k for k in known if k >= n0)
     w = 0.0 if hi == lo else (math.log(n0) - math.log(lo)) / (math.log(hi) - math.log(lo))
-    measured = ADAPTIVE_QUIET[lo] * (1 - w) + ADAPTIVE_QUIET[hi] * w
-    return min(cfg.interval, measured * max(cfg.rest_min_time, cfg.rest_window) / ADAPTIVE_EARLIEST)
+    measured = table[lo] * (1 - w) + table[hi] * w
+    earliest = max(cfg.rest_min_time, cfg.rest_check_every + cfg.rest_window)
+    return min(cfg.interval, max(measured, earliest))
 
 
 def stage_particle_steps(cfg: RunConfig) -> float:
