@@ -490,11 +490,11 @@ def test_an_older_catalog_gets_the_new_columns(tmp_path):
 def test_the_estimate_knows_the_adaptive_interval():
     """The dry-run estimate of an adaptive run: its simulated time, particle-steps / N0 * dt, against
     the mean simulated time of the equivalence studies' runs with the default criterion
-    (docs/performance.md; 90 spheres: 18.5 s over 30 seeds, 846 spheres: 79.2 s over 10, at 20 deg)
+    (docs/performance.md; 90 spheres: 17.1 s over 60 seeds, 846 spheres: 79.2 s over 10, at 20 deg)
     within 30 % (the estimate's n_c is the model's, not the runs'), and below the fixed run's."""
     from tiltdem.sweeps.estimate import REFERENCE, run_particle_steps, run_seconds
 
-    for scale, measured in ((1, 18.5), (3, 79.2)):
+    for scale, measured in ((1, 17.1), (3, 79.2)):
         cfg = RunConfig(scale=scale, adaptive_interval=True)
         simulated = run_particle_steps(cfg) / cfg.n0 * cfg.dt  # sphere-weighted: a little below
         assert 0.7 * measured < simulated < 1.3 * measured, (scale, simulated)

@@ -38,14 +38,14 @@ from ..model import PAPER_LOWER_CRITICAL_ANGLE, paper_n_c
 # Mean simulated length [s] of an adaptive interval that is not the avalanche's, per N0, for the
 # criteria measured: (sim_time - the 4 s of stages - the avalanche's 3 s) / (n - 1) over the
 # equivalence studies' runs at theta = 20 deg. Key: (rest_speed, rest_min_time, rest_window).
-# * the default criterion (1e-8 m/s, 0.15 s, 0.1 s): benchmarks/results/still_s1.jsonl (30 seeds at
+# * the default criterion (1e-8 m/s, 0.15 s, 0.1 s): benchmarks/results/still_s1.jsonl (60 seeds at
 #   90), still_s2.jsonl (10 at 372), adaptive_s3_paired.jsonl (10 at 846): most intervals end within
 #   0.5-0.7 s, creeping piles take up to the cap;
 # * the first criterion (1e-3 m/s, 0.3 s, 0.3 s): adaptive_min0.3.jsonl (30 at 90, 10 at 372) and
 #   adaptive_s3_paired.jsonl (10 at 846).
 # Another criterion is estimated with the default's lengths, and never shorter than it can end.
 ADAPTIVE_QUIET = {
-    (1e-8, 0.15, 0.1): {90: 0.942, 372: 0.947, 846: 0.911},
+    (1e-8, 0.15, 0.1): {90: 0.913, 372: 0.884, 846: 0.911},
     (1e-3, 0.3, 0.3): {90: 0.396, 372: 0.567, 846: 0.544},
 }
 DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
