@@ -116,6 +116,10 @@ def paired_test(diff: np.ndarray, rounds: int = 20000, seed: int = 0) -> float:
     return (hits + 1) / (rounds + 1)
 
 
+def _finite(value) -> bool:
+    return value is not None and math.isfinite(value)
+
+
 def variant_of(row: dict) -> str:
     return row["variant"] if "variant" in row else row["protocol"]  # rows of the first studies had no variant
 
@@ -168,7 +172,7 @@ def summarise(rows: list[dict]) -> str:
                          "| paired diff ± s.e. | p (paired) | same value |")
             lines.append("|---|---|---|---|---|---|---|---|---|")
             for key in COMPARED:
-                both = [s for s in seeds if fx[s].get(key) is not None and ad[s].get(key) is not None]
+                both = [s for s in seeds if _finite(fx[s].get(key)) and _finite(ad[s].get(key))]
                 a = np.array([fx[s][key] for s in both], float)
                 b = np.array([ad[s][key] for s in both], float)
                 if len(both) < 2:

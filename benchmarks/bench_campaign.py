@@ -152,8 +152,8 @@ def main(argv=None) -> int:
                  f"{old / adaptive:.2f}x |")
     lines.append("| + sleeping spheres | not built | - | - |")
     lines.append("")
-    verdict = "meets" if adaptive <= BAR_HOURS else "does not meet"
-    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar {verdict}.")
+    verdict = "met" if adaptive <= BAR_HOURS else "not met"
+    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar is {verdict}.")
     no_av = [c for c in everything if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
     share = sum(run_seconds(c, cal) for c in no_av) / 3600
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "

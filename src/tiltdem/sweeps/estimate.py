@@ -83,9 +83,12 @@ class Calibration:
         return f"calibration of {where} ({self.machine}, {self.date}{load})"
 
 
-# Measured with `tiltdem calibrate` on the development machine (2 shared cores), engine of 0.2.0.
+# Measured with `tiltdem calibrate` on the development machine (2 shared cores), 2026-12-15 20:25,
+# engine 14f53f2a9b21, right after a two-worker study (the load average, 2.3, still counted it).
+# Whole equivalence-study runs two at a time on the same machine gave 11.2 M particle-steps/s at
+# 846 spheres: the rates hold for one run per core.
 REFERENCE = Calibration(
-    rates={90: 6.0e6, 372: 8.1e6, 846: 8.6e6, 1512: 8.7e6, 2370: 8.8e6},
+    rates={90: 10.4e6, 372: 10.9e6, 846: 10.9e6, 1512: 11.4e6, 2370: 11.1e6},
     machine="development VM, 2 shared cores", date="2026-12-15", source="reference",
     notes=["used when this machine has no calibration: run `tiltdem calibrate`"])
 
