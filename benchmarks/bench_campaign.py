@@ -130,9 +130,10 @@ def main(argv=None) -> int:
     meas_new = sum(r["wall"] for r in rows if r["shared"]) + sum(r["wall"] for r in stage_rows)
     lines.append("")
     lines.append(f"The sample against its estimate (this calibration): old path estimated {est_old:.0f} s, measured "
-                 f"{meas_old:.0f} s; new path estimated {est_new:.0f} s, measured {meas_new:.0f} s (the estimate "
-                 "takes the adaptive interval's whole-run mean length, longer than these early, quiet intervals, "
-                 "and its paper n_c for the regime).")
+                 f"{meas_old:.0f} s (x{meas_old / est_old:.2f}); new path estimated {est_new:.0f} s, measured "
+                 f"{meas_new:.0f} s (x{meas_new / est_new:.2f}). The estimate takes the adaptive interval's whole-run "
+                 "mean length (about 0.9 s), longer than these first intervals (0.3-0.5 s in the studies), and counts "
+                 "no fixed cost per run (reading or storing the initial state), which weighs most in such short runs.")
 
     sweeps = shipped_runs()
     everything = [c for runs in sweeps for c in runs]
