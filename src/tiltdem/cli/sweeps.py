@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     k = sub.add_parser("calibrate", help="measure this build's speed on this machine, for sweep estimates",
                        description="Time a short protocol at each scale on one core and store the rates in the "
                                    "user cache (sweeps.estimate.calibration_path()); `tiltdem sweep --dry-run` and "
-                                   "the sweep's ETA use them. About a minute; run it on an idle machine.")
+                                   "the sweep's ETA use them. Under a minute; run it on an idle machine.")
     k.add_argument("--scales", type=int, nargs="+", default=[1, 2, 3, 4, 5],
                    help="scales to time (default 1 2 3 4 5; between them the rate is interpolated in log N0, "
                         "outside them held at the nearest)")
