@@ -147,9 +147,9 @@ def calibrate(scales=(1, 2, 3, 4, 5), report=print) -> Calibration:
     from ..numerics import engine_fingerprint
     from ..protocol.setup import warm_up_kernels
 
+    load = os.getloadavg()[0]  # before this process's own work (compiling, timing) counts in it
     warm_up_kernels(RunConfig.build(scale=1))
     rates = {}
-    load = os.getloadavg()[0]  # before this process's own work counts in it
     for scale in scales:
         t0 = time.perf_counter()
         n0, r = measure_rate(scale)
@@ -157,7 +157,7 @@ def calibrate(scales=(1, 2, 3, 4, 5), report=print) -> Calibration:
         report(f"  N0 = {n0:5d}: {r / 1e6:.2f} M particle-steps/s ({time.perf_counter() - t0:.1f} s)")
     notes = []
     if load > (os.cpu_count() or 1) - 0.5:
-        notes.append(f"measured on a busy machine (load {load:.1f} on {os.cpu_count()} cores): estimates are slow")
+        notes.append(f"measured on a busy machine (load {load:.1f} on {os.cpu_count()} cores): the rates may be low")
     machine = f"{platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}"
     cal = Calibration(rates=rates, machine=machine,
                       date=datetime.date.today().isoformat(), engine=engine_fingerprint(), load=round(load, 2),
