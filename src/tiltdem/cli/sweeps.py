@@ -193,7 +193,7 @@ def cmd_catalog(args: argparse.Namespace) -> int:
             if not times.empty:
                 print("\none-core time, estimated (at submission) against measured, done runs:")
                 print(times.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-                print(time_summary(df))
+                print(time_summary(times))
     return 0
 
 

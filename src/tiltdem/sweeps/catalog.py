@@ -356,11 +356,11 @@ def time_table(df):
     return g[cols]
 
 
-def time_summary(df) -> str | None:
-    """One line: the done runs' estimated and measured total one-core time (None: no estimates)."""
+def time_summary(t) -> str | None:
+    """One line from a ``time_table``: the estimated and measured total one-core time of its runs
+    (None: no estimates)."""
     from .estimate import human
 
-    t = time_table(df)
     if t.empty:
         return None
     est, meas = float(t["estimated"].sum()), float(t["measured"].sum())

@@ -51,6 +51,16 @@ ADAPTIVE_QUIET = {
 DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 
 
+def interpolate_log_n0(table: dict[int, float], n0: int) -> float:
+    """``table`` (N0 -> value) at ``n0``: linear in log N0 between its sizes, the nearest one's outside them."""
+    known = sorted(table)
+    n0 = min(max(n0, known[0]), known[-1])
+    lo = max(k for k in known if k <= n0)
+    hi = min(k for k in known if k >= n0)
+    w = 0.0 if hi == lo else (math.log(n0) - math.log(lo)) / (math.log(hi) - math.log(lo))
+    return table[lo] * (1 - w) + table[hi] * w
+
+
 @dataclass
 class Calibration:
     """Measured whole-protocol rates of one build on one machine."""
@@ -66,16 +76,7 @@ class Calibration:
     def rate(self, n0: int) -> float:
         """Particle-steps per second at ``n0`` spheres: interpolated in log N0 between the measured
         sizes, the nearest one's outside them."""
-        known = sorted(self.rates)
-        if n0 <= known[0]:
-            return self.rates[known[0]]
-        if n0 >= known[-1]:
-            return self.rates[known[-1]]
-        for a, b in zip(known, known[1:]):
-            if a <= n0 <= b:
-                w = (math.log(n0) - math.log(a)) / (math.log(b) - math.log(a))
-                return self.rates[a] * (1 - w) + self.rates[b] * w
-        raise AssertionError("unreachable")
+        return interpolate_log_n0(self.rates, n0)
 
     def describe(self) -> str:
         where = "this machine" if self.source == "measured" else "the reference machine"
@@ -183,12 +184,7 @@ def adaptive_quiet_interval(cfg: RunConfig) -> float:
     """Mean simulated length [s] of a quiet adaptive interval at cfg's N0 and criterion
     (``ADAPTIVE_QUIET``, interpolated in log N0, held outside the measured sizes)."""
     table = ADAPTIVE_QUIET.get((cfg.rest_speed, cfg.rest_min_time, cfg.rest_window), ADAPTIVE_QUIET[DEFAULT_CRITERION])
-    known = sorted(table)
-    n0 = min(max(cfg.n0, known[0]), known[-1])
-    lo = max(k for k in known if k <= n0)
-    hi = min(k for k in known if k >= n0)
-    w = 0.0 if hi == lo else (math.log(n0) - math.log(lo)) / (math.log(hi) - math.log(lo))
-    measured = table[lo] * (1 - w) + table[hi] * w
+    measured = interpolate_log_n0(table, cfg.n0)
     earliest = max(cfg.rest_min_time, cfg.rest_check_every + cfg.rest_window)
     return min(cfg.interval, max(measured, earliest))
 
@@ -222,18 +218,24 @@ def stage_seconds(cfg: RunConfig, calibration: Calibration | None = None) -> flo
     return stage_particle_steps(cfg) / cal.rate(cfg.n0)
 
 
-def sweep_seconds(runs, calibration: Calibration | None = None) -> float:
-    """Estimated one-core wall time [s] of ``runs``, the stages of each initial state computed once."""
+def run_estimates(runs, calibration: Calibration | None = None, stored=()) -> list[float]:
+    """Estimated one-core wall time [s] of each of ``runs``, in order: the stages are paid by the
+    first run of each initial state not in ``stored`` (keys), the others start from them."""
     from ..protocol.initial_states import initial_state_key
 
     cal = calibration or load_calibration()
-    seen: set[str] = set()
-    total = 0.0
+    computed = set(stored)
+    out = []
     for c in runs:
         key = initial_state_key(c)
-        total += run_seconds(c, cal) - (stage_seconds(c, cal) if key in seen else 0.0)
-        seen.add(key)
-    return total
+        out.append(run_seconds(c, cal) - (stage_seconds(c, cal) if key in computed else 0.0))
+        computed.add(key)
+    return out
+
+
+def sweep_seconds(runs, calibration: Calibration | None = None) -> float:
+    """Estimated one-core wall time [s] of ``runs``, the stages of each initial state computed once."""
+    return sum(run_estimates(runs, calibration))
 
 
 def human(seconds: float) -> str:

@@ -199,10 +199,10 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
 
 def _times(catalog, hashes) -> str | None:
     """The estimated against measured time line of the runs ``hashes`` (those done)."""
-    from .catalog import time_summary
+    from .catalog import time_summary, time_table
 
     df = catalog.frame()
-    return time_summary(df[df["hash"].isin(set(hashes))]) if not df.empty else None
+    return time_summary(time_table(df[df["hash"].isin(set(hashes))])) if not df.empty else None
 
 
 class _Eta:
@@ -211,16 +211,10 @@ class _Eta:
     against a run that extracts every sphere), so counting runs alone would mislead."""
 
     def __init__(self, configs: dict, todo, n_workers: int, states: Path | None = None):
-        from ..protocol.initial_states import initial_state_key
-        from .estimate import load_calibration, run_seconds, stage_seconds
+        from .estimate import run_estimates
 
-        cal = load_calibration()
-        self.est = {}
-        computed = {p.name for p in states.iterdir()} if states is not None and states.is_dir() else set()
-        for h in todo:  # the stages are paid by the first run of a point whose state is not stored yet
-            key = initial_state_key(configs[h])
-            self.est[h] = run_seconds(configs[h], cal) - (stage_seconds(configs[h], cal) if key in computed else 0.0)
-            computed.add(key)
+        stored = {p.name for p in states.iterdir()} if states is not None and states.is_dir() else set()
+        self.est = dict(zip(todo, run_estimates([configs[h] for h in todo], stored=stored)))
         self.done_est = 0.0
         self.done_wall = 0.0
         self.workers = max(1, n_workers)
