@@ -58,6 +58,11 @@ class Motion(Observer):
                                                changed))
 
 
+def sample_at(rows: list, t: float) -> tuple:
+    """The interval's sample nearest to ``t`` [s] after its extraction."""
+    return min(rows, key=lambda row: abs(row[0] - t))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", type=int, default=3)
@@ -83,9 +88,9 @@ def main(argv=None) -> int:
     for t in times:
         counts, changed = [], []
         for n, rows in motion.samples.items():
-            k = min(range(len(rows)), key=lambda i: abs(rows[i][0] - t))
-            counts.append(rows[k][1])
-            changed.append(rows[k][2])
+            _, speeds, force = sample_at(rows, t)
+            counts.append(speeds)
+            changed.append(force)
         c = np.array(counts)
         ch = np.array(changed)
         cells = [f"{int(np.median(c[:, i]))} [{int(c[:, i].max())}]" for i in range(len(SPEEDS))]
@@ -95,8 +100,7 @@ def main(argv=None) -> int:
     for t in (0.3, 0.6, 1.0, 2.0, 2.99):
         moving = np.zeros(len(SPEEDS), int)
         for rows in motion.samples.values():
-            k = min(range(len(rows)), key=lambda i: abs(rows[i][0] - t))
-            moving += np.array(rows[k][1]) > 0
+            moving += np.array(sample_at(rows, t)[1]) > 0
         lines.append(f"| {t:g} | " + " | ".join(str(m) for m in moving) + " |")
     report = "\n".join(lines)
     print(report)
