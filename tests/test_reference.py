@@ -53,14 +53,15 @@ def step_forces(kernel, pos, vel, omega, radius, pi, pj, shear, normal, floor_ve
     params = Params(dt=dt, skin=0.0, cundall=0.0, vmax=1e9, gravity=np.zeros(3), coef=coef, has_floor=True,
                     floor_moves=True, shake_amplitude=np.zeros(3), shake_period=0.0, shake_start=0.0, shake_end=0.0,
                     kill_box=np.zeros(4), kill_box_on=False, threaded=kernel != "serial", track_energy=False,
-                    trace_every=0)
+                    trace_every=0, sleeping=False, sleep_speed=0.0, sleep_steps=0, sleep_imbalance=0.0,
+                    wake_imbalance=0.0)
     scratch = S.new_scratch(n, n_pairs)
     passes.build_candidate_start(n, walls.cand_s, n * n_boxes, scratch.cand_start)
     if kernel == "serial":
         pair_forces(spheres, pairs, n_pairs, coef, dt)
         sphere_pass = passes.sphere_pass_serial
     else:
-        passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot)
+        passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot, scratch.adj_pair)
         passes.pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch)
         sphere_pass = passes.sphere_pass_threaded
     moved = spheres._replace(pos=pos.copy(), vel=vel.copy(), omega=omega.copy(), pos_at_build=pos.copy())

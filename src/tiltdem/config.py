@@ -120,6 +120,18 @@ class RunConfig(BaseModel):
     rest_check_every: float = Field(0.02, gt=0.0, le=1.0, description="adaptive: how often the criteria are checked "
                                     "(rounded down to a whole multiple of trace_interval) [s]",
                                     json_schema_extra=_in("protocol"))
+    sleeping: bool = Field(False, description="let spheres at rest sleep between extractions (not integrated until a "
+                           "force wakes them; engine.sleep) [-]", json_schema_extra=_in("protocol"))
+    sleep_speed: float = Field(1e-8, gt=0.0, le=10.0, description="sleeping: a sphere slower than this (spin times R "
+                               "too) may fall asleep [m/s]", json_schema_extra=_in("protocol"))
+    sleep_time: float = Field(0.05, gt=0.0, le=1e4, description="sleeping: ... once it has been that slow this long [s]",
+                              json_schema_extra=_in("protocol"))
+    sleep_imbalance: float = Field(1e-5, gt=0.0, le=1.0, description="sleeping: ... with a net force below this "
+                                   "fraction of its weight (torque: of weight times R) [-]",
+                                   json_schema_extra=_in("protocol"))
+    wake_imbalance: float = Field(1e-4, gt=0.0, le=1.0, description="sleeping: a sleeping sphere wakes when its net "
+                                  "force exceeds this fraction of its weight (torque: of weight times R) [-]",
+                                  json_schema_extra=_in("protocol"))
     extraction_speed: float = Field(0.5, gt=0.0, le=100.0,
                                     description="imposed speed of an extracted sphere, normal to the floor [m/s]",
                                     json_schema_extra=_in("protocol"))
@@ -202,6 +214,16 @@ class RunConfig(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _check_sleep(self) -> "RunConfig":
+        if self.wake_imbalance < self.sleep_imbalance:
+            raise ValueError(f"wake_imbalance = {self.wake_imbalance:g} must be >= sleep_imbalance = "
+                             f"{self.sleep_imbalance:g} (a sphere must not wake at the imbalance it fell asleep at)")
+        if self.sleeping and self.energy_balance:
+            raise ValueError("sleeping = true cannot be used with energy_balance = true (a sphere put to sleep loses "
+                             "its last kinetic energy, which the balance has no term for)")
+        return self
+
+    @model_validator(mode="after")
     def _check_dt(self) -> "RunConfig":
         try:
             dt_max = self.contact_law().max_stable_dt()
@@ -242,20 +264,26 @@ class RunConfig(BaseModel):
         return (0.0, -self.gravity * math.sin(th), -self.gravity * math.cos(th))
 
     # fields that name a run in its default folder
-    NAME_FIELDS: ClassVar[tuple[str, ...]] = ("scale", "theta", "mu", "seed", "adaptive_interval")
+    NAME_FIELDS: ClassVar[tuple[str, ...]] = ("scale", "theta", "mu", "seed", "adaptive_interval", "sleeping")
+
+    def protocol_label(self) -> str:
+        """How the extractions are run: "fixed" or "adaptive" (the interval), then "+sleeping"."""
+        return ("adaptive" if self.adaptive_interval else "fixed") + ("+sleeping" if self.sleeping else "")
 
     def run_name(self) -> str:
         """The default run folder's name: ``s{scale}-theta{theta}-mu{mu}-seed{seed}`` (``-order``
         instead of the seed for a given ``extraction_order``), then ``-adaptive`` for the adaptive
-        interval and ``-`` a short hash of every other field that changes the results and differs
-        from its default, and of theta and mu when the name rounds them: two configs with different
-        results never share a name. Fields that do not change the results (``threads``,
-        ``checkpoint_every``, the output cadences) are left out."""
+        interval, ``-sleeping`` for sleeping spheres and ``-`` a short hash of every other field that
+        changes the results and differs from its default, and of theta and mu when the name rounds
+        them: two configs with different results never share a name. Fields that do not change the
+        results (``threads``, ``checkpoint_every``, the output cadences) are left out."""
         theta, mu = f"{self.theta:g}", f"{self.mu:g}"
         order = "order" if self.extraction_order is not None else f"seed{self.seed}"
         name = f"s{self.scale}-theta{theta}-mu{mu}-{order}"
         if self.adaptive_interval:
             name += "-adaptive"
+        if self.sleeping:
+            name += "-sleeping"
         rest = {k: v for k, v in self.changed_results().items() if k not in self.NAME_FIELDS}
         if float(theta) != self.theta or float(mu) != self.mu:  # the name rounds them
             rest.update(theta=self.theta, mu=self.mu)
@@ -351,6 +379,7 @@ STAGE_FIELDS = (*(name for name in RunConfig.model_fields if section_of(name) in
                 "avalanche_threshold", "energy_balance", "trace_interval", "frame_interval", "collapse_intervals",
                 "adaptive_interval", "rest_check_every")
 AFTER_STAGE_FIELDS = ("interval", "rest_min_time", "rest_window", "rest_speed", "rest_kinetic_energy",
+                      "sleeping", "sleep_speed", "sleep_time", "sleep_imbalance", "wake_imbalance",
                       "extraction_speed", "max_extractions", "stop_after_avalanche", "seed", "extraction_order",
                       "extraction_order_missing", "threads", "checkpoint_every", "snapshot_every",
                       "snapshots_before_avalanche")

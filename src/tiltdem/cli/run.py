@@ -73,6 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     groups[section_of("energy_balance")].add_argument(
         "--energy-balance", dest="energy_balance", action="store_const", const=True, default=None,
         help=_flag_help("energy_balance"))
+    groups[section_of("sleeping")].add_argument(
+        "--sleeping", dest="sleeping", action="store_const", const=True, default=None,
+        help=_flag_help("sleeping") + "; the thresholds (sleep_speed, sleep_time, sleep_imbalance, wake_imbalance) "
+             "in the TOML")
     groups[section_of("extraction_order")].add_argument(
         "--extraction-order", metavar="FILE", default=None,
         help="extract the spheres in this order instead of at random: one sphere id a line (ids as in run.h5), or a "
@@ -82,8 +86,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="continue the interrupted run in folder RUN from its last checkpoint (bit for bit); flags "
                         "may change only what does not change the results, e.g. --threads")
     r.add_argument("--out", default=None,
-                   help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed}, then -adaptive and a "
-                        "short hash of any other parameter that is not the default); must not hold a run already")
+                   help="run folder (default runs/s{scale}-theta{theta}-mu{mu}-seed{seed}, then -adaptive, -sleeping "
+                        "and a short hash of any other parameter that is not the default); must not hold a run already")
     r.add_argument("--initial-state", metavar="DIR", default=None,
                    help="start from the initial state (after settle, shake and rest) stored in DIR for this run's "
                         "stage parameters, the same bits as computing it; if DIR has none, compute the stages and "
@@ -97,7 +101,7 @@ def _overrides(args: argparse.Namespace) -> dict:
     """The RunConfig fields the flags give (None: not given)."""
     from ..storage.order import read_extraction_order
 
-    overrides = {name: getattr(args, name) for name in (*RUN_FLAGS, "energy_balance")}
+    overrides = {name: getattr(args, name) for name in (*RUN_FLAGS, "energy_balance", "sleeping")}
     if overrides["interval"] == "adaptive":
         overrides["interval"] = None
         overrides["adaptive_interval"] = True
@@ -143,7 +147,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"tiltdem {__version__}: N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
           f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, "
           f"{'extraction order from file' if cfg.extraction_order is not None else f'seed = {cfg.seed}'}"
-          f"{', adaptive interval' if cfg.adaptive_interval else ''} -> {out}")
+          f"{', adaptive interval' if cfg.adaptive_interval else ''}{', sleeping spheres' if cfg.sleeping else ''}"
+          f" -> {out}")
     if exp.from_store is not None:
         print(f"initial state {exp.initial_state} from {exp.from_store.folder.parent} (t = {exp.scene.time:.1f} s): "
               "the stages are not computed again")

@@ -133,7 +133,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               "counts its stages, the total counts them once per point)")
         for cfg in sweep.runs:
             d = cfg.model_dump()
-            protocol = "adaptive" if cfg.adaptive_interval else "fixed"
+            protocol = cfg.protocol_label()
             print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
                   + f"  (N0 = {cfg.n0}, {protocol}, ~{human(run_seconds(cfg, cal))})")
         return 0

@@ -74,7 +74,7 @@ def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, w
 
 
 @njit(**KERNEL)
-def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None):
+def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None, asleep=None):
     """Add the sphere-sphere contact forces and torques of the first ``n_pairs`` pairs of ``pairs``
     to ``spheres.force``, ``spheres.torque`` (``engine.state`` bundles; ``coef`` its Params.coef).
 
@@ -82,6 +82,8 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None):
     zero spring and a zero previous normal, which the rotation leaves zero. With ``e_pair`` (the
     energy balance, ``engine.energy``) every pair also writes its overlap (-1 without contact) and
     the energy its spring lost (Coulomb cap, or erased) to ``e_pair[k, EP_DELTA]``, ``[k, EP_SLIP]``.
+    With ``asleep`` (``Sleep.asleep``, ``engine.sleep``) a pair of two sleeping spheres is skipped:
+    it is frozen, its stored state and forces stay as they are.
     """
     pos, vel, omega, radius, force, torque = (spheres.pos, spheres.vel, spheres.omega, spheres.radius, spheres.force,
                                               spheres.torque)
@@ -95,6 +97,8 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None):
     for k in range(n_pairs):
         i = pair_i[k]
         j = pair_j[k]
+        if asleep is not None and asleep[i] != 0 and asleep[j] != 0:
+            continue
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
         dz = pos[j, 2] - pos[i, 2]

@@ -25,6 +25,7 @@ from .forces import pair_forces
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
 from .passes import build_adjacency, build_candidate_start, pair_forces_split, sphere_pass_serial, sphere_pass_threaded
 from .removal import EXTRACTED, KEPT, MIGRATED, REMOVED_BY_USER  # noqa: F401 (re-exported)
+from .sleep import apply_changes, wake_all  # noqa: F401 (wake_all re-exported)
 from .state import LAW_SPHERE
 
 # why run_steps returned
@@ -110,14 +111,16 @@ def rebuild(spheres, pairs, walls, skin, counts, scratch):
 
 
 @njit(**KERNEL)
-def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, trace):
+def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, trace, sleep):
     """Advance the scene by ``n_steps`` steps. Returns (steps done, why, detail): why is OK,
     UNSTABLE (detail: the first sphere too fast or not finite) or PAIRS_FULL (detail: the pairs the
     list needs; the step was not done).
 
     With ``params.threaded`` the passes run threaded (``engine.passes``: the same bits as the
     serial step, for any number of threads). With ``params.track_energy`` the passes' energy builds
-    also fill the energy balance (``engine.energy``); the trajectory is the same either way."""
+    also fill the energy balance (``engine.energy``); the trajectory is the same either way. With
+    ``params.sleeping`` spheres at rest sleep (``engine.sleep``; not with the energy balance),
+    except while the container moves, when all are awake."""
     dt = params.dt
     pos, vel, omega, active = spheres.pos, spheres.vel, spheres.omega, spheres.active
     force, torque = spheres.force, spheres.torque
@@ -130,10 +133,11 @@ def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, tra
     half_skin2 = (0.5 * params.skin) ** 2
     threaded = params.threaded
     track = params.track_energy
+    sleeping = params.sleeping
     # the lists may have been rebuilt outside the loop (Scene.refresh_neighbours)
     build_candidate_start(n, walls.cand_s, counts.n_cand[0], scratch.cand_start)
-    if threaded:
-        build_adjacency(n, pairs.i, pairs.j, counts.n_pairs[0], scratch.adj_start, scratch.slot)
+    if threaded or sleeping:
+        build_adjacency(n, pairs.i, pairs.j, counts.n_pairs[0], scratch.adj_start, scratch.slot, scratch.adj_pair)
     for s in range(n_steps):
         step = counts.step[0]
         t = step * dt
@@ -142,8 +146,9 @@ def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, tra
             if not ok:
                 return s, PAIRS_FULL, needed
             build_candidate_start(n, walls.cand_s, counts.n_cand[0], scratch.cand_start)
-            if threaded:
-                build_adjacency(n, pairs.i, pairs.j, counts.n_pairs[0], scratch.adj_start, scratch.slot)
+            if threaded or sleeping:
+                build_adjacency(n, pairs.i, pairs.j, counts.n_pairs[0], scratch.adj_start, scratch.slot,
+                                scratch.adj_pair)
         container_velocity(t, params, vc)
         for q in range(3):
             floor_vel[q] = vc[q] if params.floor_moves else 0.0
@@ -154,34 +159,53 @@ def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, tra
         if track:
             wall_velocities(t, params, walls.box_moves, wall_v)
         kn_sphere = params.coef[LAW_SPHERE, 0]
+        changes = 0
+        moving = False
+        if sleeping:
+            moving = params.shake_start <= t < params.shake_end  # the container moves: nobody sleeps
+            if moving and counts.n_asleep[0] > 0:
+                wake_all(sleep, counts)
         if not threaded:  # serial: the pairs add straight into force, torque
             for i in range(n):
                 for q in range(3):
                     force[i, q] = 0.0
                     torque[i, q] = 0.0
-            if not track:
+            if sleeping:
+                pair_forces(spheres, pairs, n_pairs, params.coef, dt, None, sleep.asleep)
+                bad, max_disp2, removed, integrated, changes = sphere_pass_serial(
+                    n, False, spheres, walls, params, scratch, box_vel, floor_vel, step + 1, None, None, None, sleep,
+                    not moving)
+            elif not track:
                 pair_forces(spheres, pairs, n_pairs, params.coef, dt)
-                bad, max_disp2, removed = sphere_pass_serial(n, False, spheres, walls, params, scratch, box_vel,
-                                                             floor_vel, step + 1)
+                bad, max_disp2, removed, integrated, _ = sphere_pass_serial(n, False, spheres, walls, params, scratch,
+                                                                            box_vel, floor_vel, step + 1)
             else:
                 pair_forces(spheres, pairs, n_pairs, params.coef, dt, book.e_pair)
-                bad, max_disp2, removed = sphere_pass_serial(n, False, spheres, walls, params, scratch, box_vel,
-                                                             floor_vel, step + 1, book.e_sphere, book.e_wall,
-                                                             book.vbar)
+                bad, max_disp2, removed, integrated, _ = sphere_pass_serial(n, False, spheres, walls, params, scratch,
+                                                                            box_vel, floor_vel, step + 1, book.e_sphere,
+                                                                            book.e_wall, book.vbar)
                 EN.sphere_energy_serial(n, book, spheres, walls, params, wall_v)
                 EN.pair_energy_serial(n_pairs, pairs, spheres.radius, book, kn_sphere, dt)
         else:  # threaded: pairs into their spheres' slots, then every sphere sums its own
-            if not track:
+            if sleeping:
+                pair_forces_split(spheres, pairs, n_pairs, params.coef, dt, scratch, None, sleep.asleep)
+                bad, max_disp2, removed, integrated, changes = sphere_pass_threaded(
+                    n, True, spheres, walls, params, scratch, box_vel, floor_vel, step + 1, None, None, None, sleep,
+                    not moving)
+            elif not track:
                 pair_forces_split(spheres, pairs, n_pairs, params.coef, dt, scratch)
-                bad, max_disp2, removed = sphere_pass_threaded(n, True, spheres, walls, params, scratch, box_vel,
-                                                               floor_vel, step + 1)
+                bad, max_disp2, removed, integrated, _ = sphere_pass_threaded(n, True, spheres, walls, params,
+                                                                              scratch, box_vel, floor_vel, step + 1)
             else:
                 pair_forces_split(spheres, pairs, n_pairs, params.coef, dt, scratch, book.e_pair)
-                bad, max_disp2, removed = sphere_pass_threaded(n, True, spheres, walls, params, scratch, box_vel,
-                                                               floor_vel, step + 1, book.e_sphere, book.e_wall,
-                                                               book.vbar)
+                bad, max_disp2, removed, integrated, _ = sphere_pass_threaded(n, True, spheres, walls, params,
+                                                                              scratch, box_vel, floor_vel, step + 1,
+                                                                              book.e_sphere, book.e_wall, book.vbar)
                 EN.sphere_energy_threaded(n, book, spheres, walls, params, wall_v)
                 EN.pair_energy_threaded(n_pairs, pairs, spheres.radius, book, kn_sphere, dt)
+        counts.sphere_steps[0] += integrated
+        if changes > 0:
+            apply_changes(n, spheres, pairs, sleep, scratch, counts)
         if track:  # serial sums in a fixed order: the same bits on any number of threads
             EN.add_step_energy(book, n_pairs, n)
             if removed:

@@ -33,6 +33,7 @@ from ..numerics import KERNEL, serial_and_threaded
 from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, plate_geometry, sphere_pair_law, spring_energy, wall_law
 from .integrate import leapfrog_sphere
 from .removal import KEPT, removal_reason
+from .sleep import FALL_ASLEEP, WAKE, imbalance2
 from .state import ES_SIZE, SLOT_SIZE
 
 PARALLEL = dict(KERNEL, parallel=True)
@@ -47,9 +48,9 @@ ES_W_EL_N, ES_D_N, ES_W_EL_T, ES_D_T, ES_D_SLIDE, ES_W_SHAKE, ES_W_EXTR, ES_D_CU
 
 
 @njit(**KERNEL)
-def build_adjacency(n, pair_i, pair_j, n_pairs, adj_start, slot):
+def build_adjacency(n, pair_i, pair_j, n_pairs, adj_start, slot, adj_pair):
     """Sphere s's slots are adj_start[s]:adj_start[s+1], in ascending pair order; pair k writes to
-    slot[k, 0] (its sphere i) and slot[k, 1] (its sphere j)."""
+    slot[k, 0] (its sphere i) and slot[k, 1] (its sphere j); adj_pair[a] is the pair of slot a."""
     for s in range(n + 1):
         adj_start[s] = 0
     for k in range(n_pairs):
@@ -62,8 +63,10 @@ def build_adjacency(n, pair_i, pair_j, n_pairs, adj_start, slot):
         i = pair_i[k]
         j = pair_j[k]
         slot[k, 0] = fill[i]
+        adj_pair[fill[i]] = k
         fill[i] += 1
         slot[k, 1] = fill[j]
+        adj_pair[fill[j]] = k
         fill[j] += 1
 
 
@@ -79,10 +82,10 @@ def build_candidate_start(n, cand_s, n_cand, cand_start):
 
 
 @njit(**PARALLEL)
-def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None):
+def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, asleep=None):
     """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
-    into a slot of each of its spheres (``scratch.slot``, ``scratch.contrib``). ``e_pair``: as in
-    ``forces.pair_forces``."""
+    into a slot of each of its spheres (``scratch.slot``, ``scratch.contrib``). ``e_pair``, ``asleep``:
+    as in ``forces.pair_forces`` (a frozen pair's slots are zero)."""
     pos, vel, omega, radius = spheres.pos, spheres.vel, spheres.omega, spheres.radius
     pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
     pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
@@ -97,6 +100,11 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None):
         j = pair_j[k]
         si = slot[k, 0]
         sj = slot[k, 1]
+        if asleep is not None and asleep[i] != 0 and asleep[j] != 0:
+            for q in range(SLOT_SIZE):
+                contrib[si, q] = 0.0
+                contrib[sj, q] = 0.0
+            continue
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
         dz = pos[j, 2] - pos[i, 2]
@@ -155,13 +163,21 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None):
 
 
 def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel, step1, e_sphere=None, e_wall=None,
-                 vbar=None):
+                 vbar=None, sleep=None, may_sleep=False):
     """Every sphere: its forces (pair slots if ``gather``, else force/torque already hold the pairs'
     sums; then plates, floor), the leapfrog and the removal check.
 
-    Returns (bad, max_disp2, removed): the first sphere whose speed is not finite or above ``vmax``
-    [m/s] (-1 if none), the largest squared displacement [m^2] since ``pos_at_build``, and whether a
-    sphere was removed (recorded with step number ``step1``).
+    Returns (bad, max_disp2, removed, integrated, changes): the first sphere whose speed is not
+    finite or above ``vmax`` [m/s] (-1 if none), the largest squared displacement [m^2] since
+    ``pos_at_build``, whether a sphere was removed (recorded with step number ``step1``), how many
+    spheres were integrated, and how many should fall asleep or wake (``sleep.change``).
+
+    With ``sleep`` (the ``Sleep`` bundle, ``engine.sleep``), a sleeping sphere is not integrated: its
+    frozen forces are added to its awake contacts' and it is marked to wake (WAKE) when the
+    imbalance |F + m g| exceeds ``wake_imbalance`` m |g| (or |T| that of m |g| R). With
+    ``may_sleep`` too, an awake free sphere that stayed ``sleep_steps`` steps slower than
+    ``sleep_speed`` (its spin times R too) with an imbalance under ``sleep_imbalance`` is marked to
+    fall asleep (FALL_ASLEEP); every awake sphere records its walls' force in ``sleep.wall_force``.
 
     With ``e_sphere`` (the energy balance's ``EnergyBook``, ``engine.energy``), every sphere also records what the
     energy pass after it needs: the slip loss of its wall contacts [J], their overlaps (floor:
@@ -187,6 +203,21 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
     first_bad = n
     max_disp2 = 0.0
     n_removed = 0
+    n_integrated = 0
+    n_changes = 0
+    g2 = gravity[0] * gravity[0] + gravity[1] * gravity[1] + gravity[2] * gravity[2]
+    wake2 = params.wake_imbalance * params.wake_imbalance * g2
+    still2 = params.sleep_imbalance * params.sleep_imbalance * g2
+    speed2 = params.sleep_speed * params.sleep_speed
+    sleep_steps = params.sleep_steps
+    if sleep is not None:  # the arrays as locals: the threaded build loses writes through the bundle in the loop
+        asleep = sleep.asleep
+        still_steps = sleep.still_steps
+        wall_force = sleep.wall_force
+        wall_torque = sleep.wall_torque
+        frozen_force = sleep.frozen_force
+        frozen_torque = sleep.frozen_torque
+        change = sleep.change
     for s in prange(n):
         if gather:
             for q in range(3):
@@ -208,7 +239,31 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
                     force[s, q] += contrib[a, S_F + q]
                 for q in range(3):
                     torque[s, q] += contrib[a, S_A] * contrib[a, S_C + q]
+        woke = False
+        if sleep is not None and asleep[s] != 0:  # frozen: only the test whether it must wake
+            for q in range(3):
+                force[s, q] += frozen_force[s, q]
+                torque[s, q] += frozen_torque[s, q]
+            if not (imbalance2(force[s, 0], force[s, 1], force[s, 2], mass[s], gravity) > wake2 * mass[s] * mass[s] or (
+                    torque[s, 0] ** 2 + torque[s, 1] ** 2 + torque[s, 2] ** 2
+                    > wake2 * (mass[s] * radius[s]) ** 2)):
+                continue
+            # it wakes, and moves in this very step: its frozen contacts (walls, sleeping
+            # neighbours) hold the forces the law gives bodies at rest, so this is its exact force
+            change[s] = WAKE
+            n_changes += 1
+            woke = True
+        n_integrated += 1
+        if sleep is not None:
+            fw0 = force[s, 0]  # one name per statement: the threaded build mishandles tuple unpacking here
+            fw1 = force[s, 1]
+            fw2 = force[s, 2]
+            tw0 = torque[s, 0]
+            tw1 = torque[s, 1]
+            tw2 = torque[s, 2]
         for c in range(cand_start[s], cand_start[s + 1]):  # plates (boxes): body 1, the sphere body 2
+            if woke:  # already in its frozen force
+                break
             p = cand_p[c]
             touching, nx, ny, nz, dist = plate_geometry(pos[s, 0], pos[s, 1], pos[s, 2], radius[s], box_lo[p, 0],
                                                         box_lo[p, 1], box_lo[p, 2], box_hi[p, 0], box_hi[p, 1], box_hi[p, 2])
@@ -248,7 +303,7 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
             if e_sphere is not None:
                 e_wall[s, p] = delta
                 e_sphere[s, ES_D_SLIDE] += slip
-        if has_floor:  # the plane z = floor_z with normal +z, which never turns (previous normal = +z)
+        if has_floor and not woke:  # the plane z = floor_z with normal +z, which never turns (previous normal = +z)
             h = pos[s, 2] - floor_z
             delta = radius[s] - h
             if delta < 0.0:  # not touching: the spring is erased
@@ -273,6 +328,13 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
                 if e_sphere is not None:
                     e_sphere[s, ES_FLOOR_DELTA] = delta
                     e_sphere[s, ES_D_SLIDE] += slip
+        if sleep is not None and not woke:  # the walls' share of this step's force, frozen if it falls asleep
+            wall_force[s, 0] = force[s, 0] - fw0
+            wall_force[s, 1] = force[s, 1] - fw1
+            wall_force[s, 2] = force[s, 2] - fw2
+            wall_torque[s, 0] = torque[s, 0] - tw0
+            wall_torque[s, 1] = torque[s, 1] - tw1
+            wall_torque[s, 2] = torque[s, 2] - tw2
         free = imposed[s] == 0
         inv_m = 1.0 / mass[s]
         inv_i = 1.0 / inertia[s]
@@ -298,7 +360,19 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
             removed_step[s] = step1
             removed_reason[s] = reason
             n_removed += 1
-    return (first_bad if first_bad < n else -1), max_disp2, n_removed > 0
+        elif sleep is not None:
+            w2r2 = (omega[s, 0] ** 2 + omega[s, 1] ** 2 + omega[s, 2] ** 2) * radius[s] * radius[s]
+            m2 = mass[s] * mass[s]
+            if (may_sleep and free and not woke and v2 < speed2 and w2r2 < speed2
+                    and imbalance2(force[s, 0], force[s, 1], force[s, 2], mass[s], gravity) < still2 * m2
+                    and torque[s, 0] ** 2 + torque[s, 1] ** 2 + torque[s, 2] ** 2 < still2 * m2 * radius[s] ** 2):
+                still_steps[s] += 1
+                if still_steps[s] >= sleep_steps:
+                    change[s] = FALL_ASLEEP
+                    n_changes += 1
+            else:
+                still_steps[s] = 0
+    return (first_bad if first_bad < n else -1), max_disp2, n_removed > 0, n_integrated, n_changes
 
 
 sphere_pass_serial, sphere_pass_threaded = serial_and_threaded(_sphere_pass)

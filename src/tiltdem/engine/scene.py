@@ -98,10 +98,12 @@ class Scene:
             gravity=gravity_a, coef=contact.coefficient_table(), has_floor=False, floor_moves=True,
             shake_amplitude=np.zeros(3), shake_period=0.0, shake_start=0.0, shake_end=0.0, kill_box=np.zeros(4),
             kill_box_on=False, threaded=bool(self.threads > 1 if threaded_passes is None else threaded_passes),
-            track_energy=bool(energy_balance), trace_every=0)
+            track_energy=bool(energy_balance), trace_every=0, sleeping=False, sleep_speed=0.0, sleep_steps=0,
+            sleep_imbalance=0.0, wake_imbalance=0.0)
         self.counts = S.new_counts()
         self.counts.rebuild[0] = 1
         self.spheres = S.new_spheres(0)
+        self.sleep = S.new_sleep(0)
         self.walls = S.new_walls(0, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int8), 0.0)
         self.pairs = S.new_pairs(16)
         self._new_scratch(EN.new_accumulators())
@@ -169,6 +171,11 @@ class Scene:
         sp.inertia[n0:] = inertia
         sp.active[n0:] = 1
         self.spheres = sp
+        old_sleep = self.sleep
+        self.sleep = S.new_sleep(n0 + k)
+        for new, o in zip(self.sleep, old_sleep):
+            new[:n0] = o
+        self.wake()
         self._new_walls(old_walls, n0, old_walls.box_lo.shape[0])
         if self.pairs.i.shape[0] < 8 * (n0 + k):
             self._grow_pairs(8 * (n0 + k))
@@ -195,6 +202,7 @@ class Scene:
 
     def add_floor(self, z: float = 0.0, moves_with_container: bool = True) -> None:
         """An infinite floor plane at height z [m] with normal +z."""
+        self.wake()
         with self._energy_from_outside("initial"):
             self._set_params(has_floor=True, floor_moves=bool(moves_with_container))
             self.walls.floor_z[0] = z
@@ -205,6 +213,7 @@ class Scene:
         hi_a = np.asarray(hi, dtype=np.float64).reshape(1, 3)
         if np.any(hi_a <= lo_a):
             raise ValueError("plate corners must satisfy lo < hi on every axis")
+        self.wake()
         with self._energy_from_outside("initial"):
             w = self.walls
             p_old = w.box_lo.shape[0]
@@ -222,6 +231,7 @@ class Scene:
                "must be 3 finite components [m/s]")
         _check(math.isfinite(period) and period >= 0.0, "period", period, "must be >= 0 s (0: constant velocity)")
         _check(start <= end, "end", end, f"must be >= start = {start!r} s")
+        self.wake()
         self._set_params(shake_amplitude=np.asarray(amplitude, dtype=np.float64).reshape(3).copy(),
                          shake_period=float(period), shake_start=float(start), shake_end=float(end))
 
@@ -235,6 +245,7 @@ class Scene:
         remove them once their centre is above ``remove_above`` [m]."""
         ids = np.atleast_1d(ids)
         sp = self.spheres
+        self.wake()  # the whole pile: the extraction's elastic wave crosses it within ~20 ms
         with self._energy_from_outside("extraction"):  # the jump of their kinetic energy is the constraint's work
             sp.imposed[ids] = 1
             sp.vel[ids] = np.asarray(velocity, dtype=np.float64)
@@ -247,6 +258,7 @@ class Scene:
         sp = self.spheres
         ids = np.atleast_1d(ids)
         ids = ids[sp.active[ids] == 1]
+        self.wake()
         with self._energy_from_outside("removed"):
             sp.active[ids] = 0
         sp.removed_step[ids] = self.step
@@ -360,8 +372,43 @@ class Scene:
 
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         done, why, detail = L.run_steps(n_steps, self.params, self.counts, self.spheres, self.pairs, self.walls,
-                                        self.scratch, self.book, self.trace)
+                                        self.scratch, self.book, self.trace, self.sleep)
         return int(done), int(why), int(detail)
+
+    # ------------------------------------------------------------------ sleeping spheres
+    def set_sleeping(self, on: bool, speed: float = 1e-8, time: float = 0.05, imbalance: float = 1e-5,
+                     wake: float = 1e-4) -> None:
+        """Let spheres at rest sleep (``engine.sleep``): a free sphere slower than ``speed`` [m/s]
+        (its spin times its radius too) with a net force below ``imbalance`` times its weight for
+        ``time`` [s] stops being integrated, until its net force exceeds ``wake`` times its weight.
+        Off (``on`` False) wakes every sphere. Not with the energy balance (a sphere put to sleep
+        loses its last kinetic energy, which the balance has no term for)."""
+        if not on:
+            self.wake()
+            self._set_params(sleeping=False)
+            return
+        if self.tracks_energy:
+            raise ValueError("sleeping spheres cannot be used with the energy balance (energy_balance = True)")
+        _check(math.isfinite(speed) and speed > 0.0, "speed", speed, "must be > 0 m/s")
+        _check(math.isfinite(time) and time > 0.0, "time", time, "must be > 0 s")
+        _check(math.isfinite(imbalance) and imbalance > 0.0, "imbalance", imbalance, "must be > 0 (of the weight)")
+        _check(math.isfinite(wake) and wake >= imbalance, "wake", wake, f"must be >= imbalance = {imbalance!r}")
+        self._set_params(sleeping=True, sleep_speed=float(speed), sleep_steps=max(1, int(round(time / self.dt))),
+                         sleep_imbalance=float(imbalance), wake_imbalance=float(wake))
+
+    def wake(self) -> None:
+        """Wake every sleeping sphere."""
+        L.wake_all(self.sleep, self.counts)
+
+    @property
+    def asleep(self) -> np.ndarray:
+        """Per sphere id: True while it sleeps (a copy)."""
+        return self.sleep.asleep.astype(bool)
+
+    @property
+    def sphere_steps(self) -> int:
+        """Sphere-steps integrated so far (the active spheres of every step, less the sleeping ones)."""
+        return int(self.counts.sphere_steps[0])
 
     # ------------------------------------------------------------------ energy balance
     @property
@@ -431,7 +478,7 @@ class Scene:
     # ------------------------------------------------------------------ exact restarts
     def _bundles(self) -> dict[str, tuple]:
         return {"spheres": self.spheres, "pairs": self.pairs, "walls": self.walls, "params": self.params,
-                "counts": self.counts, "energy": self.book, "trace": self.trace}
+                "counts": self.counts, "sleep": self.sleep, "energy": self.book, "trace": self.trace}
 
     def state(self) -> dict[str, np.ndarray]:
         """Copies of the state the loop reads and writes (``engine.state.SAVED``: "spheres.pos",
@@ -466,6 +513,8 @@ class Scene:
         self.walls = bundle(S.Walls, "walls")
         self.counts = bundle(S.Counts, "counts")
         self.trace = bundle(S.Trace, "trace")
+        sleep = S.new_sleep(self.spheres.pos.shape[0])
+        self.sleep = sleep._replace(**{f: np.array(state[f"sleep.{f}"]) for f in S.SAVED["sleep"]})
         types = {f: type(getattr(self.params, f)) for f in S.SAVED["params"]}
         self.params = self.params._replace(**{
             f: (np.array(state[f"params.{f}"]) if types[f] is np.ndarray else types[f](state[f"params.{f}"][()]))

@@ -15,6 +15,7 @@ when the system grows, and is the only code outside ``engine/`` that touches the
 * ``Counts``: the loop's integer state (step, list sizes, rebuild flag, ...), each a one-element
   int64 array so that kernels can write it.
 * ``Scratch``: index and slot arrays the loop rebuilds from the lists; never saved.
+* ``Sleep``: which spheres sleep (not integrated; ``engine.sleep``), and the frozen forces on them.
 * ``Trace``: the rows of the kinetic-energy (and energy-balance) trace.
 * ``EnergyBook``: the energy balance's accumulators (``engine.energy``, saved) and its per-pair
   and per-sphere terms of a step (scratch).
@@ -110,6 +111,11 @@ class Params(NamedTuple):
     threaded: bool                 # the threaded passes (engine.passes); the same bits as serial
     track_energy: bool             # keep the energy balance (engine.energy)
     trace_every: int               # record a trace row every so many steps (0: never)
+    sleeping: bool                 # spheres at rest may sleep (engine.sleep)
+    sleep_speed: float             # asleep after sleep_steps steps slower than this (and spin R) [m/s]
+    sleep_steps: int               # [steps]
+    sleep_imbalance: float         # ... with |F + m g| below this fraction of m |g| (|T| of m |g| R) [-]
+    wake_imbalance: float          # a sleeping sphere wakes when its imbalance exceeds this fraction [-]
 
 
 class Counts(NamedTuple):
@@ -121,6 +127,8 @@ class Counts(NamedTuple):
     rebuild: np.ndarray     # 1: rebuild the lists before the next step
     n_rebuilds: np.ndarray  # list builds so far
     trace_n: np.ndarray     # trace rows recorded since the buffer was last emptied
+    sphere_steps: np.ndarray  # sphere-steps integrated so far (active spheres, asleep ones not counted)
+    n_asleep: np.ndarray    # spheres asleep now
 
 
 class Scratch(NamedTuple):
@@ -132,10 +140,27 @@ class Scratch(NamedTuple):
     tmp_normal: np.ndarray  # (capacity, 3)
     tmp_fn: np.ndarray      # (capacity,)
     tmp_ft: np.ndarray      # (capacity, 3)
-    adj_start: np.ndarray   # (n + 1,) sphere s's pair slots are adj_start[s]:adj_start[s + 1] (threaded pass)
+    adj_start: np.ndarray   # (n + 1,) sphere s's pair slots are adj_start[s]:adj_start[s + 1] (threaded pass, sleep)
     slot: np.ndarray        # (capacity, 2) pair k's slots for its spheres i and j
+    adj_pair: np.ndarray    # (2 capacity,) the pair of each slot
     contrib: np.ndarray     # (2 capacity, SLOT_SIZE) the pairs' shares of force and torque
     cand_start: np.ndarray  # (n + 1,) sphere s's plate candidates are cand_start[s]:cand_start[s + 1]
+
+
+class Sleep(NamedTuple):
+    """Sleeping spheres (``engine.sleep``): one row per sphere id. A sleeping sphere is not
+    integrated (zero velocity and spin); its contacts with other sleeping spheres and with the walls
+    are frozen: their stored forces are summed once into ``frozen_force``/``frozen_torque``, which
+    the sphere pass adds to the forces of its awake contacts to test whether it must wake."""
+
+    asleep: np.ndarray         # (n,) int8: 1 while asleep
+    still_steps: np.ndarray    # (n,) int64: consecutive steps below the sleep thresholds
+    wall_force: np.ndarray     # (n, 3) the walls' force on the sphere at its last integrated step [N]
+    wall_torque: np.ndarray    # (n, 3) [N m]
+    frozen_force: np.ndarray   # (n, 3) asleep: the force of its frozen contacts (walls, sleeping neighbours) [N]
+    frozen_torque: np.ndarray  # (n, 3) [N m]
+    change: np.ndarray         # (n,) int8 scratch: engine.sleep's FALL_ASLEEP or WAKE, set by the sphere pass
+    mark: np.ndarray           # (n,) int8 scratch: frozen sums to recompute
 
 
 class Trace(NamedTuple):
@@ -162,6 +187,7 @@ SAVED = {
     "walls": Walls._fields,
     "params": tuple(f for f in Params._fields if f != "threaded"),
     "counts": Counts._fields,
+    "sleep": ("asleep", "still_steps", "wall_force", "wall_torque", "frozen_force", "frozen_torque"),
     "energy": ("acc",),
     "trace": ("rows",),
 }
@@ -203,7 +229,15 @@ def new_scratch(n: int, capacity: int) -> Scratch:
                    tmp_shear=np.zeros((capacity, 3)), tmp_normal=np.zeros((capacity, 3)),
                    tmp_fn=np.zeros(capacity), tmp_ft=np.zeros((capacity, 3)),
                    adj_start=np.zeros(n + 1, dtype=np.int64), slot=np.zeros((capacity, 2), dtype=np.int64),
+                   adj_pair=np.zeros(2 * capacity, dtype=np.int64),
                    contrib=np.zeros((2 * capacity, SLOT_SIZE)), cand_start=np.zeros(n + 1, dtype=np.int64))
+
+
+def new_sleep(n: int) -> Sleep:
+    """n spheres, all awake."""
+    return Sleep(asleep=np.zeros(n, dtype=np.int8), still_steps=np.zeros(n, dtype=np.int64),
+                 wall_force=np.zeros((n, 3)), wall_torque=np.zeros((n, 3)), frozen_force=np.zeros((n, 3)),
+                 frozen_torque=np.zeros((n, 3)), change=np.zeros(n, dtype=np.int8), mark=np.zeros(n, dtype=np.int8))
 
 
 def new_energy_book(acc: np.ndarray, n: int, n_plates: int, capacity: int) -> EnergyBook:

@@ -263,7 +263,7 @@ def run_label(run: Run) -> str:
     regime = regime_of(run)
     end = {"triggered": f"n_c = {run.n_c}", "instant": "instant", "none": "no avalanche"}.get(regime, UNDECIDED)
     label = f"W = {8 * cfg.scale} d (N0 = {cfg.n0}), {deg(cfg.theta)}, seed {cfg.seed}: {end}"
-    return label + (", adaptive" if cfg.adaptive_interval else "")
+    return label + (", adaptive" if cfg.adaptive_interval else "") + (", sleeping" if cfg.sleeping else "")
 
 
 def figure5(runs: Sequence[Run], out: str | Path, pdf: bool = False) -> list[Path]:

@@ -107,6 +107,8 @@ class Protocol:
         """Extractions n + 1, n + 2, ... until the avalanche, max_extractions or an empty box."""
         cfg = self.cfg
         sc = self.scene
+        if cfg.sleeping:  # never in the stages (the shake; the initial states are shared without it)
+            sc.set_sleeping(True, cfg.sleep_speed, cfg.sleep_time, cfg.sleep_imbalance, cfg.wake_imbalance)
         while (why := self.stop_reason(n)) is None:
             chosen = self.next_sphere(n + 1, self.inside_ids())
             if chosen is None:
@@ -204,7 +206,7 @@ class Protocol:
             "z_mean": float(z[inside].mean()) if inside.size else math.nan,
             "E_elastic": float(e[inside].sum()), "E_kinetic": sc.kinetic_energy(), "extracted_id": extracted,
             "N_active": int(sc.active.sum()), "F_floor": f_floor,
-            "F_fence": f_fence, "step": sc.step,
+            "F_fence": f_fence, "step": sc.step, "sphere_steps": sc.sphere_steps, "N_asleep": int(sc.asleep.sum()),
         }
         if sc.tracks_energy:  # the energy balance's columns (the run file leaves them NaN otherwise)
             row.update(sc.energy_terms())

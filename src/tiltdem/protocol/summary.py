@@ -46,7 +46,7 @@ def summarize(p: Protocol, status: str, error: str | None, times: dict[str, Any]
         "N_out0": rows[0]["N_out"] if rows else None,
         "status": status, "error": error, "config_hash": cfg.config_hash(),
         "neighbour_rebuilds": p.scene.neighbour_rebuilds,
-        "protocol": "adaptive" if cfg.adaptive_interval else "fixed", "resumes": times["resumes"],
+        "protocol": cfg.protocol_label(), "resumes": times["resumes"],
         "checkpoints": 0, "checkpoint_time": 0.0,
         "config": cfg.model_dump(mode="json"),
     }

@@ -25,7 +25,9 @@ import numpy as np
 
 from ..errors import ConfigError
 
-FORMAT = 3  # 3: the scene state as named bundles ("spheres.pos", ...; engine.state.SAVED); 2: energy accumulators
+# 4: sleeping spheres ("sleep.*"), counts.sphere_steps; 3: the state as named bundles ("spheres.pos", ...;
+# engine.state.SAVED); 2: energy accumulators
+FORMAT = 4
 NAME = "checkpoint.npz"
 
 

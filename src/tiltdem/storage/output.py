@@ -51,8 +51,8 @@ from ..engine.columns import ENERGY_COLUMNS, TRACE_COLUMNS
 from ..errors import ConfigError
 
 COLUMNS = ("n", "t", "N_in", "N_out", "r", "z_mean", "E_elastic", "E_kinetic", "extracted_id", "N_active",
-           "F_floor", "F_fence", "step") + ENERGY_COLUMNS
-INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step"}
+           "F_floor", "F_fence", "step", "sphere_steps", "N_asleep") + ENERGY_COLUMNS
+INT_COLUMNS = {"n", "N_in", "N_out", "extracted_id", "N_active", "step", "sphere_steps", "N_asleep"}
 # per-sphere arrays of a snapshot and a frame, and the columns of their ``contacts`` group
 SNAPSHOT_KEYS = ("id", "position", "velocity", "spin", "z", "E", "inside", "force", "torque")
 FRAME_KEYS = ("id", "position", "velocity", "spin", "z", "E", "force", "torque")

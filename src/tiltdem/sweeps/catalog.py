@@ -319,10 +319,14 @@ def status_counts(df) -> dict[str, int]:
 
 
 def protocol_names(df):
-    """Each run's protocol in words: ``fixed`` (the paper's interval) or ``adaptive``."""
+    """Each run's protocol in words (``RunConfig.protocol_label``): ``fixed`` (the paper's interval)
+    or ``adaptive``, then ``+sleeping`` for sleeping spheres."""
     if "adaptive_interval" not in df:
         return None
-    return df["adaptive_interval"].map(lambda a: "adaptive" if a == 1 else "fixed")
+    names = df["adaptive_interval"].map(lambda a: "adaptive" if a == 1 else "fixed")
+    if "sleeping" in df:
+        names = names + df["sleeping"].map(lambda s: "+sleeping" if s == 1 else "")
+    return names
 
 
 def shown_table(df):

@@ -13,6 +13,9 @@ extraction with one sphere fewer each time. Three inputs, each measured:
 * **the interval's simulated length**: the fixed protocol's ``interval``; the adaptive interval's
   mean quiet interval per N0, measured in the equivalence studies (``ADAPTIVE_QUIET``), and the
   avalanche's interval up to the cap.
+* **sleeping spheres** (``sleeping = true``): the extraction intervals' wall time is scaled by the
+  measured ratio of sleeping to plain runs per N0 (``SLEEPING_WALL``, side by side in the
+  equivalence study), held beyond the measured sizes (the gain grows with N0, so an upper bound).
 * **the number of extractions**, by the predicted regime: none below the paper's lower critical
   angle (16 deg: every sphere, up to ``max_extractions``), else a triggered avalanche at eq. 6's n_c
   for the paper's z_0 and z_c (``model.paper_n_c``, about N0/10). This is the weakest input: instant
@@ -49,6 +52,13 @@ ADAPTIVE_QUIET = {
     (1e-3, 0.3, 0.3): {90: 0.396, 372: 0.567, 846: 0.544},
 }
 DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
+
+# Wall time of a run's extractions with sleeping spheres over the same runs without, per N0: the
+# adaptive interval (default criterion) and the default sleep thresholds, theta = 20 deg, the two
+# variants alternating per seed on 2 workers (benchmarks/results/sleeping.md: 30 seeds at 90, 10 at
+# 372 and 846). Used for every sleeping run, fixed interval too, where the pile sleeps through most
+# of the 3 s: an upper bound there.
+SLEEPING_WALL = {90: 0.81, 372: 0.59, 846: 0.55}
 
 
 def interpolate_log_n0(table: dict[int, float], n0: int) -> float:
@@ -194,7 +204,8 @@ def stage_particle_steps(cfg: RunConfig) -> float:
 
 
 def run_particle_steps(cfg: RunConfig) -> float:
-    """Expected particle-steps of one run, its stages included."""
+    """Expected particle-steps of one run, its stages included (with sleeping spheres: as many plain
+    particle-steps as cost the same wall time)."""
     n0 = cfg.n0
     n = expected_extractions(cfg)
     # an avalanche is expected unless below the lower critical angle or max_extractions stops it first
@@ -203,6 +214,8 @@ def run_particle_steps(cfg: RunConfig) -> float:
     extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1))  # sum over k = 1..n of N0 - k
     if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap
         extraction += (cfg.interval - per) / cfg.dt * (n0 - n)
+    if cfg.sleeping:  # in plain-step equivalents: what the calibration's rate prices
+        extraction *= interpolate_log_n0(SLEEPING_WALL, n0)
     return stage_particle_steps(cfg) + extraction
 
 

@@ -20,7 +20,7 @@ def header(cfg: RunConfig) -> str:
     order = "extraction_order" if cfg.extraction_order is not None else f"seed {cfg.seed}"
     return (f"tiltdem {__version__} (engine {engine_fingerprint()}): N0 = {cfg.n0}, theta = {cfg.theta:g} deg, mu = {cfg.mu:g}, "
             f"h = {cfg.fence_height:g} d, kn = {cfg.kn:g} N/m, dt = {cfg.dt:g} s, {order}, "
-            f"{'adaptive' if cfg.adaptive_interval else 'fixed'} interval, threads = {cfg.threads}\n"
+            f"{cfg.protocol_label()} interval, threads = {cfg.threads}\n"
             f"config hash {cfg.config_hash()}; not default: "
             + (", ".join(f"{k} = {v}" for k, v in changed.items() if k != "extraction_order") or "nothing"))
 
