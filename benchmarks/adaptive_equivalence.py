@@ -6,7 +6,12 @@ draws the same extraction order while the same spheres are inside) at one or mor
 (means with standard errors, a two-sample permutation test on the means, a Kolmogorov-Smirnov
 statistic with its permutation p-value, the paired per-seed differences with a sign-flip
 permutation test) and the regime fractions.
-Speed-up = sum of fixed times / sum of the variant's, in simulated and in wall time.
+Speed-up = sum of fixed times / sum of the variant's, in simulated and in wall time, and in
+integrated sphere-steps (what sleeping spheres save). ``--baseline`` compares against another
+variant than the fixed interval: sleeping spheres against the adaptive interval without them,
+
+    python benchmarks/adaptive_equivalence.py --runs 1:30 2:10 3:10 --workers 2 --baseline adaptive \
+        --variant sleeping:sleeping=true --out benchmarks/results/sleeping.json
 
 Every run of a point starts from one shared initial state (``--initial-states``; the same bits as
 computing the stages, ``protocol/initial_states.py``), computed once per point before the seeds.
@@ -66,10 +71,14 @@ def one_run(scale: int, seed: int, theta: float, mu: float, variant: str, fields
     res = run_experiment(cfg, initial_state=InitialStates(states))  # no run folder: only the summaries
     s = {k: res.summary.get(k) for k in KEYS}  # wall_time: the run's, without compiling
     s.update(scale=scale, seed=seed, theta=theta, mu=mu, variant=variant,
-             protocol="adaptive" if cfg.adaptive_interval else "fixed", fields=fields)
+             protocol=cfg.protocol_label(), fields=fields)
     s["rows"] = {"n": [r["n"] for r in res.rows], "t": [r["t"] for r in res.rows],
                  "z": [round(r["z_mean"], 6) for r in res.rows], "r": [round(r["r"], 6) for r in res.rows],
-                 "id": [r["extracted_id"] for r in res.rows]}
+                 "id": [r["extracted_id"] for r in res.rows], "step": [r["step"] for r in res.rows],
+                 "sphere_steps": [r["sphere_steps"] for r in res.rows], "N_active": [r["N_active"] for r in res.rows],
+                 "N_asleep": [r["N_asleep"] for r in res.rows]}
+    # the extractions' integrated sphere-steps (the stages, shared, left out)
+    s["sphere_steps"] = res.rows[-1]["sphere_steps"] - res.rows[0]["sphere_steps"] if res.rows else None
     return s
 
 
@@ -139,14 +148,15 @@ def parting(f: dict, a: dict) -> int | None:
     return None
 
 
-def summarise(rows: list[dict]) -> str:
+def summarise(rows: list[dict], baseline: str = "fixed") -> str:
+    """The report: per point, every variant against ``baseline``."""
     lines = []
     se = lambda x: x.std(ddof=1) / math.sqrt(len(x)) if len(x) > 1 else math.nan  # noqa: E731
     for point in sorted({point_of(r) for r in rows}):
         scale, theta, mu = point
         here = [r for r in rows if point_of(r) == point]
-        fx = {r["seed"]: r for r in here if variant_of(r) == "fixed"}
-        for variant in sorted({variant_of(r) for r in here} - {"fixed"}):
+        fx = {r["seed"]: r for r in here if variant_of(r) == baseline}
+        for variant in sorted({variant_of(r) for r in here} - {baseline}):
             ad = {r["seed"]: r for r in here if variant_of(r) == variant}
             seeds = sorted(set(fx) & set(ad))
             if not seeds:
@@ -157,18 +167,23 @@ def summarise(rows: list[dict]) -> str:
             sim_f = sum(fx[s]["sim_time"] for s in seeds)
             sim_a = sum(ad[s]["sim_time"] for s in seeds)
             lines.append(f"\n## s = {scale} (N0 = {RunConfig.build(scale=scale).n0}), θ = {theta:g}°, μ = {mu:g}: "
-                         f"fixed vs {variant}{f' {fields}' if fields else ''}, {len(seeds)} seeds")
-            lines.append(f"time: fixed {wall_f:.0f} s, {variant} {wall_a:.0f} s wall: {wall_f / wall_a:.2f}x "
+                         f"{baseline} vs {variant}{f' {fields}' if fields else ''}, {len(seeds)} seeds")
+            lines.append(f"time: {baseline} {wall_f:.0f} s, {variant} {wall_a:.0f} s wall: {wall_f / wall_a:.2f}x "
                          f"(simulated {sim_f:.0f} s vs {sim_a:.0f} s: {sim_f / sim_a:.2f}x)")
+            if all(fx[s].get("sphere_steps") and ad[s].get("sphere_steps") for s in seeds):
+                ss_f = sum(fx[s]["sphere_steps"] for s in seeds)
+                ss_a = sum(ad[s]["sphere_steps"] for s in seeds)
+                lines.append(f"integrated sphere-steps of the extractions: {baseline} {ss_f:.3g}, {variant} {ss_a:.3g}: "
+                             f"{ss_f / ss_a:.2f}x; {variant}'s awake fraction {awake_fraction([ad[s] for s in seeds])}")
             reg_f = [str(fx[s]["regime"]) for s in seeds]
             reg_a = [str(ad[s]["regime"]) for s in seeds]
-            lines.append(f"regimes: fixed {dict((k, reg_f.count(k)) for k in sorted(set(reg_f)))}, "
+            lines.append(f"regimes: {baseline} {dict((k, reg_f.count(k)) for k in sorted(set(reg_f)))}, "
                          f"{variant} {dict((k, reg_a.count(k)) for k in sorted(set(reg_a)))}")
             parts = [parting(fx[s], ad[s]) for s in seeds]
             if any(p is not None for p in parts) or all("rows" in fx[s] for s in seeds):
                 lines.append("first extraction where the two runs part (sphere or z_mean to 1e-3), per seed: "
                              + ", ".join(f"{s}: {'never' if p is None else p}" for s, p in zip(seeds, parts)))
-            lines.append(f"| quantity | fixed mean ± s.e. | {variant} mean ± s.e. | p (means) | KS | p (KS) "
+            lines.append(f"| quantity | {baseline} mean ± s.e. | {variant} mean ± s.e. | p (means) | KS | p (KS) "
                          "| paired diff ± s.e. | p (paired) | same value |")
             lines.append("|---|---|---|---|---|---|---|---|---|")
             for key in COMPARED:
@@ -188,6 +203,22 @@ def summarise(rows: list[dict]) -> str:
                              f"{ks:.2f} | {p_ks:.3f} | {diff.mean():+.3f} ± {se(diff):.3f} | {paired_test(diff):.3f} | "
                              f"{same}/{len(both)} |")
     return "\n".join(lines)
+
+
+def awake_fraction(runs: list[dict]) -> str:
+    """The integrated sphere-steps of the extraction intervals over (active spheres x steps): the
+    mean over all intervals, and its quartiles."""
+    fractions = []
+    for r in runs:
+        rows = r["rows"]
+        for k in range(1, len(rows["n"])):
+            steps = rows["step"][k] - rows["step"][k - 1]
+            if steps > 0:
+                fractions.append((rows["sphere_steps"][k] - rows["sphere_steps"][k - 1]) / (steps * rows["N_active"][k - 1]))
+    if not fractions:
+        return "-"
+    q = np.percentile(fractions, [25, 50, 75])
+    return f"{np.mean(fractions):.2f} (quartiles {q[0]:.2f}, {q[1]:.2f}, {q[2]:.2f}; {len(fractions)} intervals)"
 
 
 def read_rows(path) -> list[dict]:
@@ -213,9 +244,12 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="runs at once, one process each (default 1)")
     ap.add_argument("--initial-states", default=None,
                     help="folder of the shared initial states (default: OUT's name + .initial-states/)")
+    ap.add_argument("--baseline", default="fixed",
+                    help="the variant the others are compared with (default fixed; 'adaptive': the default adaptive "
+                         "variant, without the fixed runs)")
     ap.add_argument("--out", default="benchmarks/results/adaptive_equivalence.json")
     args = ap.parse_args(argv)
-    variants = {"fixed": {"adaptive_interval": False}}
+    variants = {} if args.baseline != "fixed" else {"fixed": {"adaptive_interval": False}}
     if not args.no_default_variant:  # named after its --set fields, so that studies of two criteria never mix
         name = "adaptive" + (f"({','.join(args.set)})" if args.set else "")
         variants[name] = {"adaptive_interval": True, **parse_fields(",".join(args.set))}
@@ -259,14 +293,15 @@ def main(argv=None) -> int:
             print(f"[{k}/{len(todo)}] s={r['scale']} θ={r['theta']:g} μ={r['mu']:g} seed={r['seed']} "
                   f"{r['variant']:>8}: n_c={r['n_c']} z_c={r['z_c']} z0={r['z0']:.4f} regime={r['regime']} "
                   f"sim={r['sim_time']:.1f} s wall={r['wall_time']:.1f} s", flush=True)
-    report = summarise(rows)
+    report = summarise(rows, args.baseline)
     print(report)
     out.write_text(json.dumps({"variants": variants, "runs": rows}, indent=1))
     reused = ""
     if args.reuse_fixed:
         reused = (f"\nFixed-interval runs reused from {', '.join(args.reuse_fixed)}: measured in another sitting, so "
                   "their wall times saw another machine load; compare simulated times.\n")
-    out.with_suffix(".md").write_text(f"# Adaptive vs fixed interval\n\nvariants: {variants}\n" + reused + report + "\n")
+    title = "Adaptive vs fixed interval" if args.baseline == "fixed" else f"Variants vs {args.baseline}"
+    out.with_suffix(".md").write_text(f"# {title}\n\nvariants: {variants}\n" + reused + report + "\n")
     return 0
 
 

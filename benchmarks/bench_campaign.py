@@ -6,18 +6,19 @@ measured sample, lever by lever.
 The sample (fixed): every scale 1-5, theta = 12 deg (no avalanche) and 20 deg (triggered), mu = 0.7,
 ``--seeds`` seeds, each run stopped after ``--extractions`` extractions (a whole no-avalanche run at
 2370 spheres takes hours on the old path); instant avalanches cost their stages only, which the
-sample measures at every scale. Two paths, run side by side, alternating per run:
+sample measures at every scale. Three paths, run side by side, alternating per run:
 
 * **old**: the paper's fixed 3 s interval, every run computing its own stages;
 * **new**: the sweep defaults (``sweeps.spec.SWEEP_DEFAULTS``: the adaptive interval), the stages
-  computed once per point and shared (``protocol.initial_states``).
+  computed once per point and shared (``protocol.initial_states``);
+* **sleeping**: new, with sleeping spheres (``sleeping = true``, default thresholds; not a default).
 
 From the sample: the measured one-core rate per N0 (particle-steps per wall second, both paths'
 runs) becomes a ``sweeps.estimate.Calibration``, with which the shipped sweeps' runs are costed
 (``sweeps.estimate``: stages, the interval's simulated length, the number of extractions by regime),
-one lever at a time: old; + shared initial states; + the adaptive interval; + sleeping spheres (not
-built: said so). The sample's own measured times are printed beside their estimates, so the
-calibration can be judged.
+one lever at a time: old; + shared initial states; + the adaptive interval; + sleeping spheres
+(``sweeps.estimate.SLEEPING_WALL``, from the equivalence study's whole runs). The sample's own
+measured times are printed beside their estimates, so the calibration can be judged.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def one_run(values: dict, store: str | None) -> dict:
     s = res.summary
     return {"values": values, "wall": s["wall_time"], "steps": s["steps"],  # wall_time leaves compiling out
             "sim_time": s["sim_time"], "n_extractions": s["n_extractions"], "n0": cfg.n0,
-            "shared": bool(store), "adaptive": cfg.adaptive_interval}
+            "shared": bool(store), "adaptive": cfg.adaptive_interval, "sleeping": cfg.sleeping}
 
 
 def shipped_runs() -> list[list[RunConfig]]:
@@ -92,11 +93,12 @@ def main(argv=None) -> int:
                 base = {"scale": scale, "theta": theta, "seed": seed, "max_extractions": args.extractions}
                 jobs.append(({**base, "adaptive_interval": False}, None))
                 jobs.append(({**base, **SWEEP_DEFAULTS}, store))
+                jobs.append(({**base, **SWEEP_DEFAULTS, "sleeping": True}, store))
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
         # the new path's stages, once per point, before its seeds (as a sweep orders them)
-        firsts = [(v, s) for v, s in jobs if s and v["seed"] == 1]
+        firsts = [(v, s) for v, s in jobs if s and v["seed"] == 1 and not v.get("sleeping")]
         stage_rows = list(pool.map(one_run, *zip(*[({**v, "max_extractions": 0}, s) for v, s in firsts])))
         rows = list(pool.map(one_run, *zip(*jobs)))
     elapsed = time.perf_counter() - t0
@@ -106,28 +108,33 @@ def main(argv=None) -> int:
     lines.append(f"Sample: scales {args.scales}, theta {list(THETAS)} deg, {args.seeds} seed(s), "
                  f"{args.extractions} extractions each; new path = {SWEEP_DEFAULTS} + shared initial states.")
     lines.append("")
-    lines.append("| N0 | old: wall [s] | new: wall [s] (stages once per point) | old/new | rate [M particle-steps/s] |")
-    lines.append("|---|---|---|---|---|")
+    lines.append("| N0 | old: wall [s] | new: wall [s] (stages once per point) | old/new | new + sleeping: wall [s] "
+                 "| new/sleeping (extractions) | rate [M particle-steps/s] |")
+    lines.append("|---|---|---|---|---|---|---|")
     rates = {}
     for scale in args.scales:
         n0 = RunConfig.build(scale=scale).n0
         old = [r for r in rows if r["n0"] == n0 and not r["shared"]]
-        new = [r for r in rows if r["n0"] == n0 and r["shared"]]
+        new = [r for r in rows if r["n0"] == n0 and r["shared"] and not r["sleeping"]]
+        sleepy = [r for r in rows if r["n0"] == n0 and r["sleeping"]]
         stages = [r for r in stage_rows if r["n0"] == n0]
         w_old = sum(r["wall"] for r in old)
         w_new = sum(r["wall"] for r in new) + sum(r["wall"] for r in stages)
+        w_sleepy = sum(r["wall"] for r in sleepy)  # from the stored stages: the extractions alone
         # the rate from the runs that computed every step they count (a shared run's steps include
         # the stored stages' steps, which it did not compute)
         every = old + stages
         rates[n0] = sum(r["steps"] * r["n0"] for r in every) / sum(r["wall"] for r in every)
-        lines.append(f"| {n0} | {w_old:.1f} | {w_new:.1f} | {w_old / w_new:.2f}x | {rates[n0] / 1e6:.2f} |")
+        w_extr = sum(r["wall"] for r in new)
+        lines.append(f"| {n0} | {w_old:.1f} | {w_new:.1f} | {w_old / w_new:.2f}x | {w_sleepy:.1f} | "
+                     f"{w_extr / w_sleepy:.2f}x | {rates[n0] / 1e6:.2f} |")
     cal = Calibration(rates=rates, machine=f"this machine, {os.cpu_count()} cores", date=time.strftime("%Y-%m-%d"),
                       source="measured")
     est_old = sum(run_seconds(RunConfig.build(**r["values"]), cal) for r in rows if not r["shared"])
     meas_old = sum(r["wall"] for r in rows if not r["shared"])
-    sample_new = [RunConfig.build(**r["values"]) for r in rows if r["shared"]]
+    sample_new = [RunConfig.build(**r["values"]) for r in rows if r["shared"] and not r["sleeping"]]
     est_new = sweep_seconds(sample_new, cal)
-    meas_new = sum(r["wall"] for r in rows if r["shared"]) + sum(r["wall"] for r in stage_rows)
+    meas_new = sum(r["wall"] for r in rows if r["shared"] and not r["sleeping"]) + sum(r["wall"] for r in stage_rows)
     lines.append("")
     lines.append(f"The sample against its estimate (this calibration): old path estimated {est_old:.0f} s, measured "
                  f"{meas_old:.0f} s (x{meas_old / est_old:.2f}); new path estimated {est_new:.0f} s, measured "
@@ -141,6 +148,7 @@ def main(argv=None) -> int:
     shared = sum(sweep_seconds([as_old(c) for c in runs], cal) for runs in sweeps) / 3600
     # the shipped runs as loaded: sweep defaults applied (the file's own settings win)
     adaptive = sum(sweep_seconds(runs, cal) for runs in sweeps) / 3600
+    sleeping = sum(sweep_seconds([with_fields(c, sleeping=True) for c in runs], cal) for runs in sweeps) / 3600
     lines.append("")
     lines.append(f"## The shipped campaign ({len(everything)} runs in {len(sweeps)} sweep files), one core, "
                  f"extrapolated with the sample's rates")
@@ -151,10 +159,12 @@ def main(argv=None) -> int:
     lines.append(f"| + shared initial states | {shared:.1f} | {old / shared:.2f}x | {old / shared:.2f}x |")
     lines.append(f"| + the adaptive interval (sweep default) | {adaptive:.1f} | {shared / adaptive:.2f}x | "
                  f"{old / adaptive:.2f}x |")
-    lines.append("| + sleeping spheres | not built | - | - |")
+    lines.append(f"| + sleeping spheres (opt-in, `sleeping = true`) | {sleeping:.1f} | {adaptive / sleeping:.2f}x | "
+                 f"{old / sleeping:.2f}x |")
     lines.append("")
     verdict = "met" if adaptive <= BAR_HOURS else "not met"
-    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar is {verdict}.")
+    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar is {verdict}; "
+                 f"with sleeping spheres {sleeping:.1f} h ({'met' if sleeping <= BAR_HOURS else 'not met'}).")
     no_av = [c for c in everything if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
     share = sum(run_seconds(c, cal) for c in no_av) / 3600
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
