@@ -156,6 +156,10 @@ def summarise(rows: list[dict], baseline: str = "fixed") -> str:
         scale, theta, mu = point
         here = [r for r in rows if point_of(r) == point]
         fx = {r["seed"]: r for r in here if variant_of(r) == baseline}
+        if not fx:
+            lines.append(f"\n## s = {scale}, θ = {theta:g}°, μ = {mu:g}: no runs of the baseline {baseline!r} "
+                         f"(variants here: {sorted({variant_of(r) for r in here})})")
+            continue
         for variant in sorted({variant_of(r) for r in here} - {baseline}):
             ad = {r["seed"]: r for r in here if variant_of(r) == variant}
             seeds = sorted(set(fx) & set(ad))

@@ -3,8 +3,8 @@
 Tolerances: a sleeping sphere stands exactly still (its position is not touched), and its frozen
 contacts hold exactly their stored forces, so "exactly" below means bit for bit. Against the same
 scene without sleeping, a sleeping sphere differs by what it would have moved at below
-``sleep_speed`` (1e-8 m/s) and what its ignored imbalance (below ``wake_imbalance`` of its weight,
-over the contact stiffness: 1e-4 x 3 um here) would have moved it: 1e-9 m is a hundred times both.
+``sleep_speed`` (2e-9 m/s) and what its ignored imbalance (below ``wake_imbalance`` of its weight,
+over the contact stiffness: 1e-4 x 3 um = 0.3 nm here) would have moved it: 1e-9 m is three times both.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def cluster(sleeping: bool, threads: int = 1, projectile: bool = False) -> Scene
     if projectile:
         sc.add_spheres([[2 * R, h + 8 * R, R]], radius=R, mass=MASS)  # into the notch of the upper row
     if sleeping:
-        sc.set_sleeping(True, speed=1e-8, time=0.02, imbalance=1e-5, wake=1e-4)
+        sc.set_sleeping(True, speed=2e-9, time=0.02, imbalance=1e-5, wake=1e-4)
     return sc
 
 
@@ -111,13 +111,24 @@ def test_a_restored_state_continues_bit_for_bit_with_sleepers():
 
 def test_nobody_sleeps_while_the_container_moves():
     sc = cluster(sleeping=True)
-    sc.run(time=1.0)
-    assert sc.asleep.all()
-    sc.set_container_motion((0.0, 0.0, 0.0), start=sc.time, end=sc.time + 0.5)  # a still "shake"
+    sc.set_container_motion((0.0, 0.0, 0.0), start=1.0, end=1.5)  # a still "shake", later on
+    sc.run(time=0.9)
+    assert sc.asleep.all()  # before it: the loop, not set_container_motion, must wake them at 1.0 s
     sc.run(time=0.3)
     assert not sc.asleep.any()
     sc.run(time=0.5)
     assert sc.asleep.all()
+
+
+def test_changing_dt_keeps_the_sleep_time_and_a_new_removal_box_wakes_the_pile():
+    sc = cluster(sleeping=True)
+    steps = sc.params.sleep_steps
+    sc.dt = DT / 2
+    assert sc.params.sleep_steps == 2 * steps
+    sc.run(time=1.0)
+    assert sc.asleep.all()
+    sc.set_removal_box(-1.0, 1.0, -1.0, 1.0)
+    assert not sc.asleep.any()
 
 
 def test_sleeping_refusals():
@@ -131,6 +142,9 @@ def test_sleeping_refusals():
         RunConfig.build(sleeping=True, energy_balance=True)
     with pytest.raises(ConfigError, match="sleep_speed"):
         RunConfig.build(sleep_speed=0.0)
+    with pytest.raises(ConfigError, match="rest_kinetic_energy"):  # sleepers would count as at rest too soon
+        RunConfig.build(sleeping=True, adaptive_interval=True, sleep_speed=1e-8)
+    RunConfig.build(sleeping=True, sleep_speed=1e-8)  # the fixed interval has no rest test
 
 
 def test_a_run_with_sleeping_records_it_and_integrates_less(tmp_path):

@@ -122,8 +122,9 @@ class RunConfig(BaseModel):
                                     json_schema_extra=_in("protocol"))
     sleeping: bool = Field(False, description="let spheres at rest sleep between extractions (not integrated until a "
                            "force wakes them; engine.sleep) [-]", json_schema_extra=_in("protocol"))
-    sleep_speed: float = Field(1e-8, gt=0.0, le=10.0, description="sleeping: a sphere slower than this (spin times R "
-                               "too) may fall asleep [m/s]", json_schema_extra=_in("protocol"))
+    sleep_speed: float = Field(2e-9, gt=0.0, le=10.0, description="sleeping: a sphere slower than this (spin times R "
+                               "too) may fall asleep; with the adaptive interval, so slow that a sleeper's kinetic "
+                               "energy is below rest_kinetic_energy [m/s]", json_schema_extra=_in("protocol"))
     sleep_time: float = Field(0.05, gt=0.0, le=1e4, description="sleeping: ... once it has been that slow this long [s]",
                               json_schema_extra=_in("protocol"))
     sleep_imbalance: float = Field(1e-5, gt=0.0, le=1.0, description="sleeping: ... with a net force below this "
@@ -218,6 +219,15 @@ class RunConfig(BaseModel):
         if self.wake_imbalance < self.sleep_imbalance:
             raise ValueError(f"wake_imbalance = {self.wake_imbalance:g} must be >= sleep_imbalance = "
                              f"{self.sleep_imbalance:g} (a sphere must not wake at the imbalance it fell asleep at)")
+        # a sleeper counts as at rest in the adaptive interval's test: it must be, by both criteria
+        sleeper_energy = 0.7 * self.mass * self.sleep_speed ** 2  # 1/2 m v^2 + 1/2 (2/5 m R^2) (v/R)^2
+        if self.sleeping and self.adaptive_interval and (self.sleep_speed > self.rest_speed
+                                                         or sleeper_energy > self.rest_kinetic_energy):
+            raise ValueError(f"sleep_speed = {self.sleep_speed:g} m/s is too fast for the adaptive interval's rest test: a "
+                             f"sphere may fall asleep with up to {sleeper_energy:.2g} J of kinetic energy, which then "
+                             f"counts as 0; it must be <= rest_speed = {self.rest_speed:g} m/s and give at most "
+                             f"rest_kinetic_energy = {self.rest_kinetic_energy:g} J (0.7 m sleep_speed^2), i.e. "
+                             f"sleep_speed <= {math.sqrt(self.rest_kinetic_energy / (0.7 * self.mass)):.2g} m/s")
         if self.sleeping and self.energy_balance:
             raise ValueError("sleeping = true cannot be used with energy_balance = true (a sphere put to sleep loses "
                              "its last kinetic energy, which the balance has no term for)")

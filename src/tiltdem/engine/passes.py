@@ -249,7 +249,8 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
                     > wake2 * (mass[s] * radius[s]) ** 2)):
                 continue
             # it wakes, and moves in this very step: its frozen contacts (walls, sleeping
-            # neighbours) hold the forces the law gives bodies at rest, so this is its exact force
+            # neighbours) hold the forces of its last integrated step, which is what the law gives
+            # bodies at rest but for that step's damping and motion (engine.sleep: < 1e-6 m g each)
             change[s] = WAKE
             n_changes += 1
             woke = True

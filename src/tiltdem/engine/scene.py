@@ -100,6 +100,7 @@ class Scene:
             kill_box_on=False, threaded=bool(self.threads > 1 if threaded_passes is None else threaded_passes),
             track_energy=bool(energy_balance), trace_every=0, sleeping=False, sleep_speed=0.0, sleep_steps=0,
             sleep_imbalance=0.0, wake_imbalance=0.0)
+        self._sleep_time = 0.0  # [s] (set_sleeping)
         self.counts = S.new_counts()
         self.counts.rebuild[0] = 1
         self.spheres = S.new_spheres(0)
@@ -238,6 +239,7 @@ class Scene:
     def set_removal_box(self, xmin: float, xmax: float, ymin: float, ymax: float) -> None:
         """Spheres whose centre leaves this rectangle [m] are removed and counted as migrated."""
         _check(xmin < xmax and ymin < ymax, "removal box", (xmin, xmax, ymin, ymax), "needs xmin < xmax and ymin < ymax")
+        self.wake()  # a sleeper does not test the box
         self._set_params(kill_box=np.array([xmin, xmax, ymin, ymax], dtype=np.float64), kill_box_on=True)
 
     def impose_velocity(self, ids, velocity: Sequence[float], remove_above: float | None = None) -> None:
@@ -290,6 +292,8 @@ class Scene:
         value = float(value)
         _check(math.isfinite(value) and value > 0.0, "dt", value, "must be a finite time step > 0 s")
         self._set_params(dt=value)
+        if self.params.sleeping:  # the same sleep time in seconds
+            self._set_params(sleep_steps=max(1, int(round(self._sleep_time / value))))
 
     @property
     def step(self) -> int:
@@ -376,7 +380,7 @@ class Scene:
         return int(done), int(why), int(detail)
 
     # ------------------------------------------------------------------ sleeping spheres
-    def set_sleeping(self, on: bool, speed: float = 1e-8, time: float = 0.05, imbalance: float = 1e-5,
+    def set_sleeping(self, on: bool, speed: float = 2e-9, time: float = 0.05, imbalance: float = 1e-5,
                      wake: float = 1e-4) -> None:
         """Let spheres at rest sleep (``engine.sleep``): a free sphere slower than ``speed`` [m/s]
         (its spin times its radius too) with a net force below ``imbalance`` times its weight for
@@ -393,6 +397,7 @@ class Scene:
         _check(math.isfinite(time) and time > 0.0, "time", time, "must be > 0 s")
         _check(math.isfinite(imbalance) and imbalance > 0.0, "imbalance", imbalance, "must be > 0 (of the weight)")
         _check(math.isfinite(wake) and wake >= imbalance, "wake", wake, f"must be >= imbalance = {imbalance!r}")
+        self._sleep_time = float(time)
         self._set_params(sleeping=True, sleep_speed=float(speed), sleep_steps=max(1, int(round(time / self.dt))),
                          sleep_imbalance=float(imbalance), wake_imbalance=float(wake))
 
@@ -519,6 +524,7 @@ class Scene:
         self.params = self.params._replace(**{
             f: (np.array(state[f"params.{f}"]) if types[f] is np.ndarray else types[f](state[f"params.{f}"][()]))
             for f in S.SAVED["params"]})
+        self._sleep_time = self.params.sleep_steps * self.params.dt
         self._new_scratch(np.array(state["energy.acc"]))  # for the restored pair capacity
         skin = float(state["skin_default"])
         self._skin = None if np.isnan(skin) else skin

@@ -6,16 +6,18 @@ steps slower than ``sleep_speed`` (translation, and spin times its radius) with 
 |F + m g| below ``sleep_imbalance`` m |g| (and a torque below that force times its radius) falls
 asleep: its velocity and spin are set to zero and it is no longer integrated. Its contacts with
 the walls and with other sleeping spheres are frozen: both bodies stand still, so the contact law
-would return the same force (no overlap change, no relative velocity, no spring increment), and
-the pair pass skips them. Their stored forces are summed once into ``Sleep.frozen_force`` and
-``frozen_torque``. Its contacts with awake spheres are computed as usual, and every step the
+would return nearly the force it stored (no overlap change, no relative velocity, no spring
+increment; the stored force differs only by the damping of the last integrated step's velocities
+and its last displacement: with the defaults, c_n v or k_n v dt, under 5e-7 of the weight per
+contact, below ``sleep_imbalance``), and the pair pass skips them. Their stored forces are summed
+once into ``Sleep.frozen_force`` and ``frozen_torque``. Its contacts with awake spheres are computed as usual, and every step the
 sphere pass adds them to the frozen sums: if the imbalance exceeds ``wake_imbalance`` m |g| (or the
 torque that force times the radius) the sphere wakes. A contact that opens or closes on a sleeping
 sphere changes its imbalance by the contact's force, so it wakes it too.
 
 Outside the loop, ``Scene`` wakes every sphere when it is changed from Python (an extraction, a
-removal, spheres or walls added); the loop wakes every sphere while the container moves and lets
-none fall asleep then (``run_steps``).
+removal, spheres, walls or a removal box added); the loop wakes every sphere while the container
+moves and lets none fall asleep then (``run_steps``).
 
 The changes the sphere pass marks (``Sleep.change``) are applied after it, serially, in ascending
 sphere order (``apply_changes``): the same bits for any number of threads.
