@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE.parent / "src"))
 
 from tiltdem.config import RunConfig  # noqa: E402
 from tiltdem.model import PAPER_LOWER_CRITICAL_ANGLE  # noqa: E402
-from tiltdem.sweeps.estimate import Calibration, human, run_seconds, sweep_seconds  # noqa: E402
+from tiltdem.sweeps.estimate import SLEEPING_WALL, Calibration, human, run_seconds, sweep_seconds  # noqa: E402
 from tiltdem.sweeps.spec import SWEEP_DEFAULTS, load_sweep  # noqa: E402
 
 SCALES = (1, 2, 3, 4, 5)
@@ -83,7 +83,18 @@ def main(argv=None) -> int:
     ap.add_argument("--scales", type=int, nargs="+", default=list(SCALES))
     ap.add_argument("--workers", type=int, default=1, help="sample runs at once (default 1: one core each)")
     ap.add_argument("--out", default=None, help="also write the report here (Markdown)")
+    ap.add_argument("--rates", default=None,
+                    help="N0:M,N0:M,... measured rates [M particle-steps/s] of an earlier sample: skip the sample "
+                         "and only extrapolate the shipped campaign with them (e.g. after sweeps.estimate changed)")
     args = ap.parse_args(argv)
+    if args.rates:
+        rates = {int(k): float(v) * 1e6 for k, v in (item.split(":") for item in args.rates.split(","))}
+        cal = Calibration(rates=rates, machine="the rates given", date=time.strftime("%Y-%m-%d"), source="measured")
+        report = "\n".join(extrapolate(cal))
+        print(report)
+        if args.out:
+            Path(args.out).write_text(report + "\n")
+        return 0
 
     store = tempfile.mkdtemp(prefix="tiltdem-campaign-states-")
     jobs = []  # alternating old and new per run, so that machine load hits both alike
@@ -142,6 +153,17 @@ def main(argv=None) -> int:
                  "mean length (about 0.9 s), longer than these first intervals (0.3-0.5 s in the studies), and counts "
                  "no fixed cost per run (reading or storing the initial state), which weighs most in such short runs.")
 
+    lines += extrapolate(cal)
+    report = "\n".join(lines)
+    print(report)
+    if args.out:
+        Path(args.out).write_text(report + "\n")
+    return 0
+
+
+def extrapolate(cal: Calibration) -> list[str]:
+    """The shipped campaign's one-core hours with ``cal``, lever by lever (report lines)."""
+    lines = []
     sweeps = shipped_runs()
     everything = [c for runs in sweeps for c in runs]
     old = sum(run_seconds(as_old(c), cal) for c in everything) / 3600
@@ -169,11 +191,9 @@ def main(argv=None) -> int:
     share = sum(run_seconds(c, cal) for c in no_av) / 3600
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
-    report = "\n".join(lines)
-    print(report)
-    if args.out:
-        Path(args.out).write_text(report + "\n")
-    return 0
+    lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} (whole runs; this sample's "
+                 "4-extraction runs, whose intervals are mostly the ringing every extraction wakes, gain less).")
+    return lines
 
 
 if __name__ == "__main__":

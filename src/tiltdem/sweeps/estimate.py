@@ -53,12 +53,14 @@ ADAPTIVE_QUIET = {
 }
 DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 
-# Wall time of a run's extractions with sleeping spheres over the same runs without, per N0: the
-# adaptive interval (default criterion) and the default sleep thresholds, theta = 20 deg, the two
-# variants alternating per seed on 2 workers (benchmarks/results/sleeping.md: 30 seeds at 90, 10 at
-# 372 and 846). Used for every sleeping run, fixed interval too, where the pile sleeps through most
-# of the 3 s: an upper bound there.
-SLEEPING_WALL = {90: 0.81, 372: 0.59, 846: 0.55}
+# Wall time of a run's extractions with sleeping spheres over the same runs without, per N0 (the
+# adaptive interval, the default sleep thresholds). Measured side by side, whole runs, wall per
+# simulated second: 846 spheres at mu = 0.6, 0.54 (benchmarks/results/sleeping_boundary_s3.md); 90
+# spheres at theta = 16 deg, 1.05 (no gain; sleeping_boundary_s1.md), taken as 1. 372 spheres: its
+# sphere-step ratio (1.97x, sleeping.md) times the wall per integrated sphere-step that the first
+# study measured side by side (1.3x the plain one's; sleeping_first.md): 0.66. Used for every
+# sleeping run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound.
+SLEEPING_WALL = {90: 1.0, 372: 0.66, 846: 0.56}
 
 
 def interpolate_log_n0(table: dict[int, float], n0: int) -> float:
