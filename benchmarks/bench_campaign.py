@@ -90,11 +90,7 @@ def main(argv=None) -> int:
     if args.rates:
         rates = {int(k): float(v) * 1e6 for k, v in (item.split(":") for item in args.rates.split(","))}
         cal = Calibration(rates=rates, machine="the rates given", date=time.strftime("%Y-%m-%d"), source="measured")
-        report = "\n".join(extrapolate(cal))
-        print(report)
-        if args.out:
-            Path(args.out).write_text(report + "\n")
-        return 0
+        return emit(extrapolate(cal), args.out)
 
     store = tempfile.mkdtemp(prefix="tiltdem-campaign-states-")
     jobs = []  # alternating old and new per run, so that machine load hits both alike
@@ -153,11 +149,15 @@ def main(argv=None) -> int:
                  "mean length (about 0.9 s), longer than these first intervals (0.3-0.5 s in the studies), and counts "
                  "no fixed cost per run (reading or storing the initial state), which weighs most in such short runs.")
 
-    lines += extrapolate(cal)
+    return emit(lines + extrapolate(cal), args.out)
+
+
+def emit(lines: list[str], out: str | None) -> int:
+    """Print the report, and write it to ``out`` too (Markdown); the exit status."""
     report = "\n".join(lines)
     print(report)
-    if args.out:
-        Path(args.out).write_text(report + "\n")
+    if out:
+        Path(out).write_text(report + "\n")
     return 0
 
 
@@ -191,8 +191,8 @@ def extrapolate(cal: Calibration) -> list[str]:
     share = sum(run_seconds(c, cal) for c in no_av) / 3600
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
-    lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} (whole runs; this sample's "
-                 "4-extraction runs, whose intervals are mostly the ringing every extraction wakes, gain less).")
+    lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} (whole runs; short "
+                 "sample runs, whose intervals are mostly the ringing every extraction wakes, gain less).")
     return lines
 
 
