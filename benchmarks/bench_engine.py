@@ -2,6 +2,7 @@
 
     python benchmarks/bench_engine.py [--scale 3] [--steps 20000] [--repeat 5] [--no-yade] [--memory] [--scaling]
     python benchmarks/bench_engine.py --against ../old/src   # this tree against another tiltdem, side by side
+    python benchmarks/bench_engine.py --passes [--against ../old/src]   # where a step's time goes
 
 Both codes settle the same lattice (scale s, theta = 20 deg, default contact parameters, dt = 4e-5 s)
 for 1 s, then time ``--steps`` steps with one thread. The measurements alternate (tiltdem, YADE,
@@ -11,11 +12,16 @@ as ``yade -j1 -n -x benchmarks/yade_monolayer.py`` (Debian package ``yade``, 202
 ``--memory`` also runs the 2370-sphere protocol for a short while in a fresh process and reports its
 peak resident memory. ``--against SRC`` times another tiltdem source tree (e.g. a ``git worktree``
 of the previous commit) instead of YADE, each measurement in a fresh process, alternating.
+``--passes`` splits the serial step of the settled monolayer: the pair pass alone (``forces.pair_forces``
+called on the settled state, restored before each timing) in ns per pair and per sphere, and the rest of
+the step (force reset, floor, plates, leapfrog, removal checks, list checks) in ns per sphere, the
+fastest of ``--repeat`` rounds each (with ``--against``, both trees alternately, in fresh processes).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shutil
@@ -45,6 +51,76 @@ def tiltdem_rate(scale: int, settle_steps: int, steps: int) -> float:
     t0 = time.perf_counter()
     scene.run(steps=steps)
     return scene.n_spheres * steps / (time.perf_counter() - t0)
+
+
+def pass_times(scale: int, settle_steps: int, steps: int, rounds: int) -> dict:
+    """The settled monolayer's serial step split in two (see the module's docstring): the fastest of
+    ``rounds`` timings of ``steps`` pair passes and of ``steps`` whole steps, from the same state."""
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    import numpy as np
+    from numba import njit
+
+    from tiltdem import numerics
+    from tiltdem.config import RunConfig
+    from tiltdem.engine import forces
+    from tiltdem.protocol.setup import build_scene
+
+    numerics.prepare_kernels()
+    scene, _ = build_scene(RunConfig.build(scale=scale))
+    scene.run(steps=settle_steps)
+    n, n_pairs = scene.n_spheres, int(scene.counts.n_pairs[0])
+    saved = {name: [np.copy(a) for a in getattr(scene, name)] for name in ("spheres", "pairs", "walls", "counts")}
+
+    def restore():
+        for name, arrays in saved.items():
+            for live, copy in zip(getattr(scene, name), arrays):
+                live[...] = copy
+
+    @njit
+    def pair_passes(k, spheres, pairs, n_pairs, coef, dt):
+        for _ in range(k):
+            forces.pair_forces(spheres, pairs, n_pairs, coef, dt)
+
+    p = scene.params
+    pair_passes(1, scene.spheres, scene.pairs, n_pairs, p.coef, p.dt)  # compile outside the timing
+    best_pairs = best_step = float("inf")
+    for _ in range(rounds):
+        restore()
+        t0 = time.perf_counter()
+        pair_passes(steps, scene.spheres, scene.pairs, n_pairs, p.coef, p.dt)
+        best_pairs = min(best_pairs, (time.perf_counter() - t0) / steps)
+        restore()
+        t0 = time.perf_counter()
+        scene.run(steps=steps)
+        best_step = min(best_step, (time.perf_counter() - t0) / steps)
+    touching = int(np.count_nonzero(scene.pairs.fn[:n_pairs] > 0.0))
+    return dict(n=n, pairs=n_pairs, touching=touching, pair_ns=best_pairs * 1e9 / n_pairs,
+                pair_ns_sphere=best_pairs * 1e9 / n, rest_ns_sphere=(best_step - best_pairs) * 1e9 / n,
+                step_ns_sphere=best_step * 1e9 / n)
+
+
+def print_passes(label: str, t: dict) -> None:
+    print(f"{label}: N = {t['n']}, {t['pairs'] / t['n']:.2f} pairs per sphere ({t['touching'] / t['n']:.2f} touching); "
+          f"pair pass {t['pair_ns']:.1f} ns per pair = {t['pair_ns_sphere']:.1f} ns per sphere; rest of the step "
+          f"{t['rest_ns_sphere']:.1f} ns per sphere; whole step {t['step_ns_sphere']:.1f} ns per sphere "
+          f"({1e3 / t['step_ns_sphere']:.2f} M particle-steps/s)", flush=True)
+
+
+def tree_passes(src: str, a) -> dict:
+    """pass_times of the tiltdem whose sources are in ``src``, in a fresh process."""
+    code = (f"import sys, json; sys.path.insert(0, {str(HERE)!r}); import bench_engine; "
+            f"print(json.dumps(bench_engine.pass_times({a.scale}, {a.settle_steps}, {a.pass_steps}, {a.repeat})))")
+    env = dict(os.environ, PYTHONPATH=src, NUMBA_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def passes(a) -> None:
+    here = str(HERE.parent / "src")
+    trees = [here] + ([a.against] if a.against else [])
+    for _ in range(2 if a.against else 1):  # with --against: this tree, the other, this, the other
+        for tree in trees:
+            print_passes("this tree" if tree == here else tree, tree_passes(tree, a))
 
 
 def yade_rate(scale: int, settle_steps: int, steps: int, dt: float) -> float:
@@ -100,7 +176,12 @@ def main() -> None:
     p.add_argument("--memory", action="store_true")
     p.add_argument("--scaling", action="store_true", help="tiltdem alone at scales 1..5 (linear in N?)")
     p.add_argument("--against", metavar="SRC", help="another tiltdem's src folder to time side by side (no YADE)")
+    p.add_argument("--passes", action="store_true", help="where the serial step's time goes (pair pass, the rest)")
+    p.add_argument("--pass-steps", type=int, default=2000, help="steps per timing with --passes")
     a = p.parse_args()
+    if a.passes:
+        passes(a)
+        return
     if a.against:
         against(a.against, a)
         return

@@ -73,6 +73,51 @@ def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, w
     return nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip
 
 
+@njit(inline="always", **KERNEL)
+def store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz):
+    """Pair k's new state into ``pairs`` and its force and torques added to spheres i and j."""
+    pairs.shear[k, 0] = fsx
+    pairs.shear[k, 1] = fsy
+    pairs.shear[k, 2] = fsz
+    pairs.normal[k, 0] = nx
+    pairs.normal[k, 1] = ny
+    pairs.normal[k, 2] = nz
+    pairs.fn[k] = fn
+    pairs.ft[k, 0] = ftx
+    pairs.ft[k, 1] = fty
+    pairs.ft[k, 2] = ftz
+    fx = fn * nx + ftx
+    fy = fn * ny + fty
+    fz = fn * nz + ftz
+    force[j, 0] += fx
+    force[j, 1] += fy
+    force[j, 2] += fz
+    force[i, 0] -= fx
+    force[i, 1] -= fy
+    force[i, 2] -= fz
+    # T_i = -c1 x F = -a1 (n x F);  T_j = c2 x F = a2 (n x F)
+    cx = ny * fz - nz * fy
+    cy = nz * fx - nx * fz
+    cz = nx * fy - ny * fx
+    torque[i, 0] -= a1 * cx
+    torque[i, 1] -= a1 * cy
+    torque[i, 2] -= a1 * cz
+    torque[j, 0] += a2 * cx
+    torque[j, 1] += a2 * cy
+    torque[j, 2] += a2 * cz
+
+
+@njit(inline="always", **KERNEL)
+def erase_pair(k, pairs):
+    """Pair k is not touching: its interaction, if there was one, is erased."""
+    if pairs.fn[k] != 0.0 or pairs.normal[k, 0] != 0.0 or pairs.normal[k, 1] != 0.0 or pairs.normal[k, 2] != 0.0:
+        for q in range(3):
+            pairs.shear[k, q] = 0.0
+            pairs.normal[k, q] = 0.0
+            pairs.ft[k, q] = 0.0
+        pairs.fn[k] = 0.0
+
+
 @njit(**KERNEL)
 def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None, asleep=None):
     """Add the sphere-sphere contact forces and torques of the first ``n_pairs`` pairs of ``pairs``
@@ -84,37 +129,71 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None, asleep=None):
     the energy its spring lost (Coulomb cap, or erased) to ``e_pair[k, EP_DELTA]``, ``[k, EP_SLIP]``.
     With ``asleep`` (``Sleep.asleep``, ``engine.sleep``) a pair of two sleeping spheres is skipped:
     it is frozen, its stored state and forces stay as they are.
+
+    Two touching pairs in a row are computed together (their two laws are independent, so the CPU
+    overlaps them; about 10 % faster on the settled monolayer) and then added in list order, so the
+    sums, and the bits, are those of one pair at a time.
     """
     pos, vel, omega, radius, force, torque = (spheres.pos, spheres.vel, spheres.omega, spheres.radius, spheres.force,
                                               spheres.torque)
-    pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
-    pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
+    pair_i, pair_j, pair_shear, pair_normal = pairs.i, pairs.j, pairs.shear, pairs.normal
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]
     ct = coef[0, CT]
     mu = coef[0, MU]
-    for k in range(n_pairs):
+    k = 0
+    while k < n_pairs:
         i = pair_i[k]
         j = pair_j[k]
         if asleep is not None and asleep[i] != 0 and asleep[j] != 0:
+            k += 1
             continue
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
         dz = pos[j, 2] - pos[i, 2]
         rsum = radius[i] + radius[j]
         r2 = dx * dx + dy * dy + dz * dz
+        # the next pair: if both touch (and neither is frozen), the two laws are computed together
+        k2 = k + 1
+        two = False
+        if k2 < n_pairs and r2 <= rsum * rsum:
+            i2 = pair_i[k2]
+            j2 = pair_j[k2]
+            dx2 = pos[j2, 0] - pos[i2, 0]
+            dy2 = pos[j2, 1] - pos[i2, 1]
+            dz2 = pos[j2, 2] - pos[i2, 2]
+            rsum2 = radius[i2] + radius[j2]
+            r22 = dx2 * dx2 + dy2 * dy2 + dz2 * dz2
+            two = r22 <= rsum2 * rsum2 and (asleep is None or asleep[i2] == 0 or asleep[j2] == 0)
+        if two:
+            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
+                dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1],
+                vel[j, 2], omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1],
+                pair_shear[k, 2], kn, kt, cn, ct, mu, dt)
+            (nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2,
+             slip2) = sphere_pair_law(
+                dx2, dy2, dz2, r22, radius[i2], radius[j2], vel[i2, 0], vel[i2, 1], vel[i2, 2], vel[j2, 0],
+                vel[j2, 1], vel[j2, 2], omega[i2, 0], omega[i2, 1], omega[i2, 2], omega[j2, 0], omega[j2, 1],
+                omega[j2, 2], pair_normal[k2, 0], pair_normal[k2, 1], pair_normal[k2, 2], pair_shear[k2, 0],
+                pair_shear[k2, 1], pair_shear[k2, 2], kn, kt, cn, ct, mu, dt)
+            if e_pair is not None:
+                e_pair[k, EP_DELTA] = delta
+                e_pair[k, EP_SLIP] = slip
+                e_pair[k2, EP_DELTA] = delta2
+                e_pair[k2, EP_SLIP] = slip2
+            store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz)
+            store_pair(k2, i2, j2, pairs, force, torque, nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2,
+                       ftz2)
+            k += 2
+            continue
         if r2 > rsum * rsum:
-            # no contact (delta < 0): the interaction, if there was one, is erased
             if e_pair is not None:
                 e_pair[k, EP_DELTA] = -1.0
                 e_pair[k, EP_SLIP] = spring_energy(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2], kt)
-            if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
-                for q in range(3):
-                    pair_shear[k, q] = 0.0
-                    pair_normal[k, q] = 0.0
-                    pair_ft[k, q] = 0.0
-                pair_fn[k] = 0.0
+            erase_pair(k, pairs)
+            k += 1
             continue
         nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
             dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
@@ -124,35 +203,8 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None, asleep=None):
         if e_pair is not None:
             e_pair[k, EP_DELTA] = delta
             e_pair[k, EP_SLIP] = slip
-        pair_shear[k, 0] = fsx
-        pair_shear[k, 1] = fsy
-        pair_shear[k, 2] = fsz
-        pair_normal[k, 0] = nx
-        pair_normal[k, 1] = ny
-        pair_normal[k, 2] = nz
-        pair_fn[k] = fn
-        pair_ft[k, 0] = ftx
-        pair_ft[k, 1] = fty
-        pair_ft[k, 2] = ftz
-        fx = fn * nx + ftx
-        fy = fn * ny + fty
-        fz = fn * nz + ftz
-        force[j, 0] += fx
-        force[j, 1] += fy
-        force[j, 2] += fz
-        force[i, 0] -= fx
-        force[i, 1] -= fy
-        force[i, 2] -= fz
-        # T_i = -c1 x F = -a1 (n x F);  T_j = c2 x F = a2 (n x F)
-        cx = ny * fz - nz * fy
-        cy = nz * fx - nx * fz
-        cz = nx * fy - ny * fx
-        torque[i, 0] -= a1 * cx
-        torque[i, 1] -= a1 * cy
-        torque[i, 2] -= a1 * cz
-        torque[j, 0] += a2 * cx
-        torque[j, 1] += a2 * cy
-        torque[j, 2] += a2 * cz
+        store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz)
+        k += 1
 
 
 @njit(inline="always", **KERNEL)
@@ -181,6 +233,51 @@ def wall_law(nx, ny, nz, delta, arm, wvx, wvy, wvz, nox, noy, noz, fsx, fsy, fsz
     ty = -arm * (nz * fx - nx * fz)
     tz = -arm * (nx * fy - ny * fx)
     return fn, fsx, fsy, fsz, ftx, fty, ftz, fx, fy, fz, tx, ty, tz, slip
+
+
+@njit(inline="always", **KERNEL)
+def floor_law(delta, arm, wvx, wvy, wvz, fsx, fsy, fsz, vx, vy, vz, wx, wy, wz, kn, kt, cn, ct, mu, dt):
+    """``wall_law`` for the floor, whose normal is +z and never turns (n = previous normal = +z),
+    written out: the same operations less the products by the normal's zeros and ones, about a
+    third of the work. (The spring's z component stays 0 in a run: it starts at 0 and neither the
+    twist about z nor the tangential increments change it; it is carried all the same.)
+
+    Returns what ``wall_law`` returns: (fn, spring (3), tangential force (3), force (3), torque (3), slip).
+    """
+    # relative velocity v_wall - (v + w x c2), c2 = -arm n: (wvx - (vx - arm wy), wvy - (vy + arm wx), wvz - vz)
+    rvx = wvx - (vx - arm * wy)
+    rvy = wvy - (vy + arm * wx)
+    vn = wvz - vz  # its normal part; the tangential part is (rvx, rvy, 0)
+    # the spring's rotation: no tilt (n = previous n), the twist (dt/2) wz about z
+    s = 0.5 * dt * wz
+    gx = fsx - fsy * s
+    gy = fsy + fsx * s
+    gz = fsz
+    # the law (contact.law.viscoelastic_force_slip with n = +z)
+    gx += kt * dt * rvx
+    gy += kt * dt * rvy
+    fn = kn * delta + cn * vn
+    if fn < 0.0:
+        fn = 0.0
+    cap = mu * fn
+    fs2 = gx * gx + gy * gy + gz * gz
+    if fs2 > cap * cap:
+        norm = math.sqrt(fs2)
+        scale = cap / norm
+        gx *= scale
+        gy *= scale
+        gz *= scale
+        ftx = gx
+        fty = gy
+        slip = cap * (norm - cap) / kt if kt > 0.0 else 0.0
+    else:
+        ftx = gx + ct * rvx
+        fty = gy + ct * rvy
+        slip = 0.0
+    ftz = gz
+    fz = fn + ftz
+    # force fn n + ft on the sphere; torque c2 x F = -arm (n x F) = (arm F_y, -arm F_x, 0)
+    return fn, gx, gy, gz, ftx, fty, ftz, ftx, fty, fz, arm * fty, -arm * ftx, 0.0, slip
 
 
 @njit(inline="always", **KERNEL)

@@ -30,7 +30,7 @@ from __future__ import annotations
 from numba import njit, prange
 
 from ..numerics import KERNEL, serial_and_threaded
-from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, plate_geometry, sphere_pair_law, spring_energy, wall_law
+from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, floor_law, plate_geometry, sphere_pair_law, spring_energy, wall_law
 from .integrate import leapfrog_sphere
 from .removal import KEPT, removal_reason
 from .sleep import FALL_ASLEEP, WAKE, imbalance2
@@ -81,11 +81,55 @@ def build_candidate_start(n, cand_s, n_cand, cand_start):
         cand_start[s + 1] += cand_start[s]
 
 
+@njit(inline="always", **KERNEL)
+def split_pair(k, si, sj, pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz,
+               ftx, fty, ftz):
+    """Pair k's new state into the pair arrays and its share of force and torque into its spheres'
+    slots si (sphere i) and sj (sphere j)."""
+    pair_shear[k, 0] = fsx
+    pair_shear[k, 1] = fsy
+    pair_shear[k, 2] = fsz
+    pair_normal[k, 0] = nx
+    pair_normal[k, 1] = ny
+    pair_normal[k, 2] = nz
+    pair_fn[k] = fn
+    pair_ft[k, 0] = ftx
+    pair_ft[k, 1] = fty
+    pair_ft[k, 2] = ftz
+    fx = fn * nx + ftx
+    fy = fn * ny + fty
+    fz = fn * nz + ftz
+    cx = ny * fz - nz * fy
+    cy = nz * fx - nx * fz
+    cz = nx * fy - ny * fx
+    # the force on j is F, on i -F; the torques: T_i = -a1 (n x F), T_j = a2 (n x F)
+    contrib[sj, S_F] = fx
+    contrib[sj, S_F + 1] = fy
+    contrib[sj, S_F + 2] = fz
+    contrib[sj, S_A] = a2
+    contrib[si, S_F] = -fx
+    contrib[si, S_F + 1] = -fy
+    contrib[si, S_F + 2] = -fz
+    contrib[si, S_A] = -a1
+    contrib[si, S_C] = contrib[sj, S_C] = cx
+    contrib[si, S_C + 1] = contrib[sj, S_C + 1] = cy
+    contrib[si, S_C + 2] = contrib[sj, S_C + 2] = cz
+
+
+@njit(inline="always", **KERNEL)
+def zero_slots(si, sj, contrib):
+    """Slots that add nothing (+0.0 leaves every sum as it is)."""
+    for q in range(SLOT_SIZE):
+        contrib[si, q] = 0.0
+        contrib[sj, q] = 0.0
+
+
 @njit(**PARALLEL)
 def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, asleep=None):
     """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
     into a slot of each of its spheres (``scratch.slot``, ``scratch.contrib``). ``e_pair``, ``asleep``:
-    as in ``forces.pair_forces`` (a frozen pair's slots are zero)."""
+    as in ``forces.pair_forces`` (a frozen pair's slots are zero). The pairs go two by two, pair
+    2h and 2h + 1, whose laws are computed together when both touch (as in ``forces.pair_forces``)."""
     pos, vel, omega, radius = spheres.pos, spheres.vel, spheres.omega, spheres.radius
     pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
     pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
@@ -95,71 +139,87 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, a
     cn = coef[0, CN]
     ct = coef[0, CT]
     mu = coef[0, MU]
-    for k in prange(n_pairs):
+    for h in prange((n_pairs + 1) // 2):
+        # every name is assigned on every path, and the one-at-a-time loop below has its own: the
+        # threaded build miscomputed the second pair of a two when its names were assigned only
+        # under a condition and reused below (the serial build did not)
+        k = 2 * h
+        k2 = min(k + 1, n_pairs - 1)
         i = pair_i[k]
         j = pair_j[k]
-        si = slot[k, 0]
-        sj = slot[k, 1]
-        if asleep is not None and asleep[i] != 0 and asleep[j] != 0:
-            for q in range(SLOT_SIZE):
-                contrib[si, q] = 0.0
-                contrib[sj, q] = 0.0
-            continue
+        i2 = pair_i[k2]
+        j2 = pair_j[k2]
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
         dz = pos[j, 2] - pos[i, 2]
         rsum = radius[i] + radius[j]
         r2 = dx * dx + dy * dy + dz * dz
-        if r2 > rsum * rsum:
+        dx2 = pos[j2, 0] - pos[i2, 0]
+        dy2 = pos[j2, 1] - pos[i2, 1]
+        dz2 = pos[j2, 2] - pos[i2, 2]
+        rsum2 = radius[i2] + radius[j2]
+        r22 = dx2 * dx2 + dy2 * dy2 + dz2 * dz2
+        two = k2 > k and r2 <= rsum * rsum and r22 <= rsum2 * rsum2
+        if asleep is not None:
+            two = two and (asleep[i] == 0 or asleep[j] == 0) and (asleep[i2] == 0 or asleep[j2] == 0)
+        if two:
+            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
+                dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1],
+                vel[j, 2], omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+                pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1],
+                pair_shear[k, 2], kn, kt, cn, ct, mu, dt)
+            (nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2,
+             slip2) = sphere_pair_law(
+                dx2, dy2, dz2, r22, radius[i2], radius[j2], vel[i2, 0], vel[i2, 1], vel[i2, 2], vel[j2, 0],
+                vel[j2, 1], vel[j2, 2], omega[i2, 0], omega[i2, 1], omega[i2, 2], omega[j2, 0], omega[j2, 1],
+                omega[j2, 2], pair_normal[k2, 0], pair_normal[k2, 1], pair_normal[k2, 2], pair_shear[k2, 0],
+                pair_shear[k2, 1], pair_shear[k2, 2], kn, kt, cn, ct, mu, dt)
             if e_pair is not None:
-                e_pair[k, EP_DELTA] = -1.0
-                e_pair[k, EP_SLIP] = spring_energy(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2], kt)
-            if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
-                for q in range(3):
-                    pair_shear[k, q] = 0.0
-                    pair_normal[k, q] = 0.0
-                    pair_ft[k, q] = 0.0
-                pair_fn[k] = 0.0
-            for q in range(SLOT_SIZE):  # adding +0.0 leaves every sum as it is
-                contrib[si, q] = 0.0
-                contrib[sj, q] = 0.0
+                e_pair[k, EP_DELTA] = delta
+                e_pair[k, EP_SLIP] = slip
+                e_pair[k2, EP_DELTA] = delta2
+                e_pair[k2, EP_SLIP] = slip2
+            split_pair(k, slot[k, 0], slot[k, 1], pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx, ny, nz, a1,
+                       a2, fn, fsx, fsy, fsz, ftx, fty, ftz)
+            split_pair(k2, slot[k2, 0], slot[k2, 1], pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx2, ny2,
+                       nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2)
             continue
-        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
-            dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
-            omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-            pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
-            kn, kt, cn, ct, mu, dt)
-        if e_pair is not None:
-            e_pair[k, EP_DELTA] = delta
-            e_pair[k, EP_SLIP] = slip
-        pair_shear[k, 0] = fsx
-        pair_shear[k, 1] = fsy
-        pair_shear[k, 2] = fsz
-        pair_normal[k, 0] = nx
-        pair_normal[k, 1] = ny
-        pair_normal[k, 2] = nz
-        pair_fn[k] = fn
-        pair_ft[k, 0] = ftx
-        pair_ft[k, 1] = fty
-        pair_ft[k, 2] = ftz
-        fx = fn * nx + ftx
-        fy = fn * ny + fty
-        fz = fn * nz + ftz
-        cx = ny * fz - nz * fy
-        cy = nz * fx - nx * fz
-        cz = nx * fy - ny * fx
-        # the force on j is F, on i -F; the torques: T_i = -a1 (n x F), T_j = a2 (n x F)
-        contrib[sj, S_F] = fx
-        contrib[sj, S_F + 1] = fy
-        contrib[sj, S_F + 2] = fz
-        contrib[sj, S_A] = a2
-        contrib[si, S_F] = -fx
-        contrib[si, S_F + 1] = -fy
-        contrib[si, S_F + 2] = -fz
-        contrib[si, S_A] = -a1
-        contrib[si, S_C] = contrib[sj, S_C] = cx
-        contrib[si, S_C + 1] = contrib[sj, S_C + 1] = cy
-        contrib[si, S_C + 2] = contrib[sj, S_C + 2] = cz
+        for kk in range(k, min(k + 2, n_pairs)):  # one at a time
+            ii = pair_i[kk]
+            jj = pair_j[kk]
+            si = slot[kk, 0]
+            sj = slot[kk, 1]
+            if asleep is not None and asleep[ii] != 0 and asleep[jj] != 0:
+                zero_slots(si, sj, contrib)
+                continue
+            ex = pos[jj, 0] - pos[ii, 0]
+            ey = pos[jj, 1] - pos[ii, 1]
+            ez = pos[jj, 2] - pos[ii, 2]
+            rs = radius[ii] + radius[jj]
+            q2 = ex * ex + ey * ey + ez * ez
+            if q2 > rs * rs:
+                if e_pair is not None:
+                    e_pair[kk, EP_DELTA] = -1.0
+                    e_pair[kk, EP_SLIP] = spring_energy(pair_shear[kk, 0], pair_shear[kk, 1], pair_shear[kk, 2], kt)
+                if (pair_fn[kk] != 0.0 or pair_normal[kk, 0] != 0.0 or pair_normal[kk, 1] != 0.0
+                        or pair_normal[kk, 2] != 0.0):
+                    for q in range(3):
+                        pair_shear[kk, q] = 0.0
+                        pair_normal[kk, q] = 0.0
+                        pair_ft[kk, q] = 0.0
+                    pair_fn[kk] = 0.0
+                zero_slots(si, sj, contrib)
+                continue
+            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
+                ex, ey, ez, q2, radius[ii], radius[jj], vel[ii, 0], vel[ii, 1], vel[ii, 2], vel[jj, 0], vel[jj, 1],
+                vel[jj, 2], omega[ii, 0], omega[ii, 1], omega[ii, 2], omega[jj, 0], omega[jj, 1], omega[jj, 2],
+                pair_normal[kk, 0], pair_normal[kk, 1], pair_normal[kk, 2], pair_shear[kk, 0], pair_shear[kk, 1],
+                pair_shear[kk, 2], kn, kt, cn, ct, mu, dt)
+            if e_pair is not None:
+                e_pair[kk, EP_DELTA] = delta
+                e_pair[kk, EP_SLIP] = slip
+            split_pair(kk, si, sj, pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx, ny, nz, a1, a2, fn, fsx,
+                       fsy, fsz, ftx, fty, ftz)
 
 
 def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel, step1, e_sphere=None, e_wall=None,
@@ -316,10 +376,9 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
                     floor_ft[s, q] = 0.0
             else:
                 (floor_fn[s], floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], floor_ft[s, 0], floor_ft[s, 1],
-                 floor_ft[s, 2], fx, fy, fz, tx, ty, tz, slip) = wall_law(
-                    0.0, 0.0, 1.0, delta, h, floor_vel[0], floor_vel[1], floor_vel[2], 0.0, 0.0, 1.0,
-                    floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2], vel[s, 0], vel[s, 1], vel[s, 2],
-                    omega[s, 0], omega[s, 1], omega[s, 2], kn, kt, cn, ct, mu, dt)
+                 floor_ft[s, 2], fx, fy, fz, tx, ty, tz, slip) = floor_law(
+                    delta, h, floor_vel[0], floor_vel[1], floor_vel[2], floor_shear[s, 0], floor_shear[s, 1], floor_shear[s, 2],
+                    vel[s, 0], vel[s, 1], vel[s, 2], omega[s, 0], omega[s, 1], omega[s, 2], kn, kt, cn, ct, mu, dt)
                 force[s, 0] += fx
                 force[s, 1] += fy
                 force[s, 2] += fz
