@@ -139,3 +139,50 @@ def test_forces_match_reference(law, seed, kernel):
         np.testing.assert_allclose(floor_shear[i], fs, rtol=0, atol=1e-12 * scale_f)
     for (i, p), (fs, _) in new_plates.items():
         np.testing.assert_allclose(plate_shear[i, p], fs, rtol=0, atol=1e-12 * scale_f)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed):
+    """Both pair passes compute two touching pairs' laws together (forces.pair_forces,
+    passes.pair_forces_split); the sums must be those of one pair at a time, to the bit: the whole
+    list at once against one call per pair (each call sees a single pair, so it never pairs up)."""
+    rng = np.random.default_rng(100 + seed)
+    pos, vel, omega, radius = random_config(rng, n=9)
+    n = pos.shape[0]
+    coef = law.coefficient_table()
+    dt = 4e-5
+    pi, pj = (np.array(ix, dtype=np.int64) for ix in np.triu_indices(n, 1))
+    n_pairs = pi.shape[0]
+    shear = rng.normal(size=(n_pairs, 3)) * 1e-3
+    touching = np.linalg.norm(pos[pj] - pos[pi], axis=1) <= 2 * RADIUS
+    assert np.any(touching[:-1] & touching[1:])  # some neighbours in the list both touch: they pair up
+
+    def spheres():
+        return S.new_spheres(n)._replace(pos=pos, vel=vel, omega=omega, radius=radius, mass=np.ones(n),
+                                         inertia=np.ones(n), active=np.ones(n, dtype=np.int8))
+
+    whole = spheres()
+    pairs = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy())
+    pair_forces(whole, pairs, n_pairs, coef, dt)
+    single = spheres()
+    one = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy())
+    for k in range(n_pairs):
+        pair_forces(single, S.Pairs(*(a[k:k + 1] for a in one)), 1, coef, dt)
+    assert np.array_equal(whole.force, single.force) and np.array_equal(whole.torque, single.torque)
+    for a, b in zip(pairs, one):
+        assert np.array_equal(a, b)
+    # the threaded pass, through its slots, summed in the sphere pass's order
+    split = spheres()
+    two = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy())
+    scratch = S.new_scratch(n, n_pairs)
+    passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot, scratch.adj_pair)
+    passes.pair_forces_split(split, two, n_pairs, coef, dt, scratch)
+    force = np.zeros((n, 3))
+    torque = np.zeros((n, 3))
+    for s in range(n):
+        for a in range(scratch.adj_start[s], scratch.adj_start[s + 1]):
+            force[s] += scratch.contrib[a, 0:3]
+            torque[s] += scratch.contrib[a, 3] * scratch.contrib[a, 4:7]
+    np.testing.assert_allclose(force, whole.force, rtol=0, atol=1e-15 * np.abs(whole.force).max())
+    for a, b in zip(pairs, two):
+        assert np.array_equal(a, b)

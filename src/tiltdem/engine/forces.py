@@ -17,9 +17,10 @@ interaction), so a new contact starts with zero shear.
 Coefficient rows: ``coef[0]`` sphere-sphere, ``coef[1]`` sphere-wall; columns KN, KT, CN, CT, MU
 (``contact.parameters.ContactLaw.coefficient_table``, where the layout is defined).
 
-Here: the laws as scalar functions (``sphere_pair_law``, ``wall_law``, ``plate_geometry``) and the
-serial pair loop (``pair_forces``). The floor and plate contacts are applied sphere by sphere in the
-sphere pass of ``engine.passes``, as is the threaded pair loop.
+Here: the laws as scalar functions (``sphere_pair_law``, ``wall_law``, ``floor_law``: ``wall_law``
+written out for the floor's fixed normal, ``plate_geometry``) and the serial pair loop
+(``pair_forces``). The floor and plate contacts are applied sphere by sphere in the sphere pass of
+``engine.passes``, as is the threaded pair loop.
 """
 
 from __future__ import annotations

@@ -22,7 +22,9 @@ leapfrog need (overlaps, slip losses, v(n-1/2)); without it they compile to thei
 The sphere pass is one source built twice (``numerics.serial_and_threaded``): the serial build
 starts no threading layer (``threads = 1``, the default), the threaded one runs on Numba's threads.
 The threaded pair pass costs about 15 % more than the serial one on one thread (the slots), which
-is why the serial step keeps ``forces.pair_forces``.
+is why the serial step keeps ``forces.pair_forces``. Both pair passes take the pairs two by two and
+compute two touching pairs' laws together, before storing either (docs/performance.md: the CPU
+overlaps the two chains of dependent operations; 10 % on the settled monolayer).
 """
 
 from __future__ import annotations
