@@ -141,11 +141,14 @@ def test_forces_match_reference(law, seed, kernel):
         np.testing.assert_allclose(plate_shear[i, p], fs, rtol=0, atol=1e-12 * scale_f)
 
 
+@pytest.mark.parametrize("frozen", [False, True])
 @pytest.mark.parametrize("seed", range(4))
-def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed):
+def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed, frozen):
     """Both pair passes compute two touching pairs' laws together (forces.pair_forces,
-    passes.pair_forces_split); the sums must be those of one pair at a time, to the bit: the whole
-    list at once against one call per pair (each call sees a single pair, so it never pairs up)."""
+    passes.pair_forces_split); every stored value and sum must be those of one pair at a time, to
+    the bit: the whole list at once against one call per pair (a call that sees a single pair never
+    pairs up). With springs and tilted previous normals on the touching pairs, stale contacts on
+    separated ones (to be erased), the energy terms, and (``frozen``) a few sleeping spheres."""
     rng = np.random.default_rng(100 + seed)
     pos, vel, omega, radius = random_config(rng, n=9)
     n = pos.shape[0]
@@ -153,30 +156,48 @@ def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed):
     dt = 4e-5
     pi, pj = (np.array(ix, dtype=np.int64) for ix in np.triu_indices(n, 1))
     n_pairs = pi.shape[0]
-    shear = rng.normal(size=(n_pairs, 3)) * 1e-3
-    touching = np.linalg.norm(pos[pj] - pos[pi], axis=1) <= 2 * RADIUS
-    assert np.any(touching[:-1] & touching[1:])  # some neighbours in the list both touch: they pair up
+    d = pos[pj] - pos[pi]
+    touching = np.linalg.norm(d, axis=1) <= 2 * RADIUS
+    assert np.any(touching[:-1] & touching[1:]) and np.any(~touching)  # pairs pair up, and some are apart
+    shear = rng.normal(size=(n_pairs, 3)) * 10 ** rng.uniform(-5, -1, size=(n_pairs, 1))  # both sides of the cap
+    normal = d / np.linalg.norm(d, axis=1)[:, None] + rng.normal(size=(n_pairs, 3)) * 1e-3
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    fn = np.where(touching, 0.0, 1.0)  # a separated pair with a stale contact is erased
+    asleep = np.zeros(n, dtype=np.int8)
+    if frozen:
+        asleep[rng.choice(n, size=4, replace=False)] = 1
+        assert np.any(asleep[pi] & asleep[pj])
 
     def spheres():
         return S.new_spheres(n)._replace(pos=pos, vel=vel, omega=omega, radius=radius, mass=np.ones(n),
                                          inertia=np.ones(n), active=np.ones(n, dtype=np.int8))
 
-    whole = spheres()
-    pairs = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy())
-    pair_forces(whole, pairs, n_pairs, coef, dt)
-    single = spheres()
-    one = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy())
+    def pairs():
+        return S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy(), normal=normal.copy(), fn=fn.copy())
+
+    sleepers = asleep if frozen else None
+    whole, whole_pairs, whole_e = spheres(), pairs(), np.zeros((n_pairs, S.EP_SIZE))
+    pair_forces(whole, whole_pairs, n_pairs, coef, dt, None if frozen else whole_e, sleepers)
+    single, single_pairs, single_e = spheres(), pairs(), np.zeros((n_pairs, S.EP_SIZE))
     for k in range(n_pairs):
-        pair_forces(single, S.Pairs(*(a[k:k + 1] for a in one)), 1, coef, dt)
+        pair_forces(single, S.Pairs(*(a[k:k + 1] for a in single_pairs)), 1, coef, dt,
+                    None if frozen else single_e[k:k + 1], sleepers)
     assert np.array_equal(whole.force, single.force) and np.array_equal(whole.torque, single.torque)
-    for a, b in zip(pairs, one):
+    assert np.array_equal(whole_e, single_e)
+    for a, b in zip(whole_pairs, single_pairs):
         assert np.array_equal(a, b)
-    # the threaded pass, through its slots, summed in the sphere pass's order
-    split = spheres()
-    two = S.new_pairs(n_pairs)._replace(i=pi, j=pj, shear=shear.copy())
+    if not frozen:
+        assert not whole_pairs.shear[~touching].any() and not whole_pairs.fn[~touching].any()  # erased
+    # the threaded pass: the same pair state and energy terms to the bit, and its slots summed in the
+    # sphere pass's order give the serial sums (to 1e-15: NumPy's products and sums do not fuse the
+    # multiply-adds the kernel fuses)
+    split_pairs, split_e = pairs(), np.zeros((n_pairs, S.EP_SIZE))
     scratch = S.new_scratch(n, n_pairs)
     passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot, scratch.adj_pair)
-    passes.pair_forces_split(split, two, n_pairs, coef, dt, scratch)
+    passes.pair_forces_split(spheres(), split_pairs, n_pairs, coef, dt, scratch, None if frozen else split_e, sleepers)
+    for a, b in zip(whole_pairs, split_pairs):
+        assert np.array_equal(a, b)
+    assert np.array_equal(whole_e, split_e)
     force = np.zeros((n, 3))
     torque = np.zeros((n, 3))
     for s in range(n):
@@ -184,5 +205,8 @@ def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed):
             force[s] += scratch.contrib[a, 0:3]
             torque[s] += scratch.contrib[a, 3] * scratch.contrib[a, 4:7]
     np.testing.assert_allclose(force, whole.force, rtol=0, atol=1e-15 * np.abs(whole.force).max())
-    for a, b in zip(pairs, two):
-        assert np.array_equal(a, b)
+    np.testing.assert_allclose(torque, whole.torque, rtol=0, atol=1e-15 * np.abs(whole.torque).max())
+    if frozen:  # a pair of two sleepers adds nothing and keeps its state
+        both = np.flatnonzero(asleep[pi] & asleep[pj])
+        assert not scratch.contrib[scratch.slot[both].ravel()].any()
+        assert np.array_equal(split_pairs.shear[both], shear[both])

@@ -21,8 +21,8 @@ leapfrog need (overlaps, slip losses, v(n-1/2)); without it they compile to thei
 
 The sphere pass is one source built twice (``numerics.serial_and_threaded``): the serial build
 starts no threading layer (``threads = 1``, the default), the threaded one runs on Numba's threads.
-The threaded pair pass costs about 15 % more than the serial one on one thread (the slots), which
-is why the serial step keeps ``forces.pair_forces``. Both pair passes take the pairs two by two and
+The threaded step costs 15-25 % more than the serial one on one thread (the slots; docs/performance.md),
+which is why the serial step keeps ``forces.pair_forces``. Both pair passes take the pairs two by two and
 compute two touching pairs' laws together, before storing either (docs/performance.md: the CPU
 overlaps the two chains of dependent operations; 10 % on the settled monolayer).
 """
@@ -142,9 +142,9 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, a
     ct = coef[0, CT]
     mu = coef[0, MU]
     for h in prange((n_pairs + 1) // 2):
-        # every name is assigned on every path, and the one-at-a-time loop below has its own: the
-        # threaded build miscomputed the second pair of a two when its names were assigned only
-        # under a condition and reused below (the serial build did not)
+        # every index and geometry name is assigned on every path, and the one-at-a-time loop below
+        # has its own (ii, jj, ex, ...): the threaded build miscomputed the second pair of a two when
+        # these were assigned only under a condition and reused below (the serial build did not)
         k = 2 * h
         k2 = min(k + 1, n_pairs - 1)
         i = pair_i[k]
