@@ -75,6 +75,26 @@ def sphere_pair_law(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, w
 
 
 @njit(inline="always", **KERNEL)
+def pair_gap(i, j, pos, radius):
+    """Spheres i, j (scalars, arrays only read): d = x_j - x_i (3), R_i + R_j and |d|^2."""
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    dz = pos[j, 2] - pos[i, 2]
+    return dx, dy, dz, radius[i] + radius[j], dx * dx + dy * dy + dz * dz
+
+
+@njit(inline="always", **KERNEL)
+def law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt):
+    """``sphere_pair_law`` for pair k of spheres i, j (gap from ``pair_gap``), reading their
+    velocities, spins and radii and the pair's previous normal and spring (arrays only read)."""
+    return sphere_pair_law(
+        dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
+        omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
+        pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
+        kn, kt, cn, ct, mu, dt)
+
+
+@njit(inline="always", **KERNEL)
 def store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz):
     """Pair k's new state into ``pairs`` and its force and torques added to spheres i and j."""
     pairs.shear[k, 0] = fsx
@@ -109,14 +129,15 @@ def store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, 
 
 
 @njit(inline="always", **KERNEL)
-def erase_pair(k, pairs):
-    """Pair k is not touching: its interaction, if there was one, is erased."""
-    if pairs.fn[k] != 0.0 or pairs.normal[k, 0] != 0.0 or pairs.normal[k, 1] != 0.0 or pairs.normal[k, 2] != 0.0:
+def erase_pair(k, pair_shear, pair_normal, pair_fn, pair_ft):
+    """Pair k is not touching: its interaction, if there was one, is erased (the pair arrays of
+    ``Pairs``, not the bundle: the threaded pass uses it too)."""
+    if pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
         for q in range(3):
-            pairs.shear[k, q] = 0.0
-            pairs.normal[k, q] = 0.0
-            pairs.ft[k, q] = 0.0
-        pairs.fn[k] = 0.0
+            pair_shear[k, q] = 0.0
+            pair_normal[k, q] = 0.0
+            pair_ft[k, q] = 0.0
+        pair_fn[k] = 0.0
 
 
 @njit(**KERNEL)
@@ -150,35 +171,20 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None, asleep=None):
         if asleep is not None and asleep[i] != 0 and asleep[j] != 0:
             k += 1
             continue
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
-        rsum = radius[i] + radius[j]
-        r2 = dx * dx + dy * dy + dz * dz
+        dx, dy, dz, rsum, r2 = pair_gap(i, j, pos, radius)
         # the next pair: if both touch (and neither is frozen), the two laws are computed together
         k2 = k + 1
         two = False
         if k2 < n_pairs and r2 <= rsum * rsum:
             i2 = pair_i[k2]
             j2 = pair_j[k2]
-            dx2 = pos[j2, 0] - pos[i2, 0]
-            dy2 = pos[j2, 1] - pos[i2, 1]
-            dz2 = pos[j2, 2] - pos[i2, 2]
-            rsum2 = radius[i2] + radius[j2]
-            r22 = dx2 * dx2 + dy2 * dy2 + dz2 * dz2
+            dx2, dy2, dz2, rsum2, r22 = pair_gap(i2, j2, pos, radius)
             two = r22 <= rsum2 * rsum2 and (asleep is None or asleep[i2] == 0 or asleep[j2] == 0)
         if two:
-            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
-                dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1],
-                vel[j, 2], omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1],
-                pair_shear[k, 2], kn, kt, cn, ct, mu, dt)
-            (nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2,
-             slip2) = sphere_pair_law(
-                dx2, dy2, dz2, r22, radius[i2], radius[j2], vel[i2, 0], vel[i2, 1], vel[i2, 2], vel[j2, 0],
-                vel[j2, 1], vel[j2, 2], omega[i2, 0], omega[i2, 1], omega[i2, 2], omega[j2, 0], omega[j2, 1],
-                omega[j2, 2], pair_normal[k2, 0], pair_normal[k2, 1], pair_normal[k2, 2], pair_shear[k2, 0],
-                pair_shear[k2, 1], pair_shear[k2, 2], kn, kt, cn, ct, mu, dt)
+            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
+                law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
+            nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2, slip2 = (
+                law_of_pair(k2, i2, j2, dx2, dy2, dz2, r22, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
             if e_pair is not None:
                 e_pair[k, EP_DELTA] = delta
                 e_pair[k, EP_SLIP] = slip
@@ -193,14 +199,11 @@ def pair_forces(spheres, pairs, n_pairs, coef, dt, e_pair=None, asleep=None):
             if e_pair is not None:
                 e_pair[k, EP_DELTA] = -1.0
                 e_pair[k, EP_SLIP] = spring_energy(pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2], kt)
-            erase_pair(k, pairs)
+            erase_pair(k, pair_shear, pair_normal, pairs.fn, pairs.ft)
             k += 1
             continue
-        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
-            dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1], vel[j, 2],
-            omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-            pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1], pair_shear[k, 2],
-            kn, kt, cn, ct, mu, dt)
+        nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
+            law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
         if e_pair is not None:
             e_pair[k, EP_DELTA] = delta
             e_pair[k, EP_SLIP] = slip

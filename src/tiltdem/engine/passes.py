@@ -32,7 +32,22 @@ from __future__ import annotations
 from numba import njit, prange
 
 from ..numerics import KERNEL, serial_and_threaded
-from .forces import CN, CT, EP_DELTA, EP_SLIP, KN, KT, MU, floor_law, plate_geometry, sphere_pair_law, spring_energy, wall_law
+from .forces import (
+    CN,
+    CT,
+    EP_DELTA,
+    EP_SLIP,
+    KN,
+    KT,
+    MU,
+    erase_pair,
+    floor_law,
+    law_of_pair,
+    pair_gap,
+    plate_geometry,
+    spring_energy,
+    wall_law,
+)
 from .integrate import leapfrog_sphere
 from .removal import KEPT, removal_reason
 from .sleep import FALL_ASLEEP, WAKE, imbalance2
@@ -151,31 +166,16 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, a
         j = pair_j[k]
         i2 = pair_i[k2]
         j2 = pair_j[k2]
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
-        rsum = radius[i] + radius[j]
-        r2 = dx * dx + dy * dy + dz * dz
-        dx2 = pos[j2, 0] - pos[i2, 0]
-        dy2 = pos[j2, 1] - pos[i2, 1]
-        dz2 = pos[j2, 2] - pos[i2, 2]
-        rsum2 = radius[i2] + radius[j2]
-        r22 = dx2 * dx2 + dy2 * dy2 + dz2 * dz2
+        dx, dy, dz, rsum, r2 = pair_gap(i, j, pos, radius)
+        dx2, dy2, dz2, rsum2, r22 = pair_gap(i2, j2, pos, radius)
         two = k2 > k and r2 <= rsum * rsum and r22 <= rsum2 * rsum2
         if asleep is not None:
             two = two and (asleep[i] == 0 or asleep[j] == 0) and (asleep[i2] == 0 or asleep[j2] == 0)
         if two:
-            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
-                dx, dy, dz, r2, radius[i], radius[j], vel[i, 0], vel[i, 1], vel[i, 2], vel[j, 0], vel[j, 1],
-                vel[j, 2], omega[i, 0], omega[i, 1], omega[i, 2], omega[j, 0], omega[j, 1], omega[j, 2],
-                pair_normal[k, 0], pair_normal[k, 1], pair_normal[k, 2], pair_shear[k, 0], pair_shear[k, 1],
-                pair_shear[k, 2], kn, kt, cn, ct, mu, dt)
-            (nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2,
-             slip2) = sphere_pair_law(
-                dx2, dy2, dz2, r22, radius[i2], radius[j2], vel[i2, 0], vel[i2, 1], vel[i2, 2], vel[j2, 0],
-                vel[j2, 1], vel[j2, 2], omega[i2, 0], omega[i2, 1], omega[i2, 2], omega[j2, 0], omega[j2, 1],
-                omega[j2, 2], pair_normal[k2, 0], pair_normal[k2, 1], pair_normal[k2, 2], pair_shear[k2, 0],
-                pair_shear[k2, 1], pair_shear[k2, 2], kn, kt, cn, ct, mu, dt)
+            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
+                law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
+            nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2, slip2 = (
+                law_of_pair(k2, i2, j2, dx2, dy2, dz2, r22, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
             if e_pair is not None:
                 e_pair[k, EP_DELTA] = delta
                 e_pair[k, EP_SLIP] = slip
@@ -194,29 +194,16 @@ def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, a
             if asleep is not None and asleep[ii] != 0 and asleep[jj] != 0:
                 zero_slots(si, sj, contrib)
                 continue
-            ex = pos[jj, 0] - pos[ii, 0]
-            ey = pos[jj, 1] - pos[ii, 1]
-            ez = pos[jj, 2] - pos[ii, 2]
-            rs = radius[ii] + radius[jj]
-            q2 = ex * ex + ey * ey + ez * ez
+            ex, ey, ez, rs, q2 = pair_gap(ii, jj, pos, radius)
             if q2 > rs * rs:
                 if e_pair is not None:
                     e_pair[kk, EP_DELTA] = -1.0
                     e_pair[kk, EP_SLIP] = spring_energy(pair_shear[kk, 0], pair_shear[kk, 1], pair_shear[kk, 2], kt)
-                if (pair_fn[kk] != 0.0 or pair_normal[kk, 0] != 0.0 or pair_normal[kk, 1] != 0.0
-                        or pair_normal[kk, 2] != 0.0):
-                    for q in range(3):
-                        pair_shear[kk, q] = 0.0
-                        pair_normal[kk, q] = 0.0
-                        pair_ft[kk, q] = 0.0
-                    pair_fn[kk] = 0.0
+                erase_pair(kk, pair_shear, pair_normal, pair_fn, pair_ft)
                 zero_slots(si, sj, contrib)
                 continue
-            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = sphere_pair_law(
-                ex, ey, ez, q2, radius[ii], radius[jj], vel[ii, 0], vel[ii, 1], vel[ii, 2], vel[jj, 0], vel[jj, 1],
-                vel[jj, 2], omega[ii, 0], omega[ii, 1], omega[ii, 2], omega[jj, 0], omega[jj, 1], omega[jj, 2],
-                pair_normal[kk, 0], pair_normal[kk, 1], pair_normal[kk, 2], pair_shear[kk, 0], pair_shear[kk, 1],
-                pair_shear[kk, 2], kn, kt, cn, ct, mu, dt)
+            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
+                law_of_pair(kk, ii, jj, ex, ey, ez, q2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
             if e_pair is not None:
                 e_pair[kk, EP_DELTA] = delta
                 e_pair[kk, EP_SLIP] = slip
