@@ -39,9 +39,10 @@ def random_config(rng, n=7):
 
 
 def step_forces(kernel, pos, vel, omega, radius, pi, pj, shear, normal, floor_vel, floor_shear, boxes, plate_shear,
-                plate_normal, coef, dt):
+                plate_normal, coef, dt, n_chunks=2):
     """The contact forces and torques [N, N m] of one step, through the engine's passes as the loop
-    calls them (``kernel``: "serial" or "threaded"); the springs are updated in place."""
+    calls them (``kernel``: "serial" or "threaded", whose pair list is cut into ``n_chunks``); the
+    springs are updated in place."""
     n, n_pairs, n_boxes = pos.shape[0], pi.shape[0], len(boxes)
     box_lo, box_hi, box_vel = (np.array([b[q] for b in boxes]) for q in range(3))
     spheres = S.new_spheres(n)._replace(pos=pos, vel=vel, omega=omega, radius=radius, mass=np.ones(n),
@@ -62,7 +63,9 @@ def step_forces(kernel, pos, vel, omega, radius, pi, pj, shear, normal, floor_ve
         sphere_pass = passes.sphere_pass_serial
     else:
         passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot, scratch.adj_pair)
-        passes.pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch)
+        passes.build_chunks(n, pi, pj, n_pairs, n_chunks, scratch.chunk_start, scratch.chunk_of, scratch.owned_start,
+                            scratch.owned)
+        passes.pair_forces_chunked(spheres, pairs, n_pairs, coef, dt, scratch, n_chunks)
         sphere_pass = passes.sphere_pass_threaded
     moved = spheres._replace(pos=pos.copy(), vel=vel.copy(), omega=omega.copy(), pos_at_build=pos.copy())
     sphere_pass(n, kernel != "serial", moved, walls, params, scratch, box_vel, floor_vel, 1)
@@ -145,7 +148,7 @@ def test_forces_match_reference(law, seed, kernel):
 @pytest.mark.parametrize("seed", range(4))
 def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed, frozen):
     """Both pair passes compute two touching pairs' laws together (forces.pair_forces,
-    passes.pair_forces_split); every stored value and sum must be those of one pair at a time, to
+    passes.pair_forces_chunked); every stored value and sum must be those of one pair at a time, to
     the bit: the whole list at once against one call per pair (a call that sees a single pair never
     pairs up). With springs and tilted previous normals on the touching pairs, stale contacts on
     separated ones (to be erased), the energy terms, and (``frozen``) a few sleeping spheres."""
@@ -188,25 +191,64 @@ def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed, frozen
         assert np.array_equal(a, b)
     if not frozen:
         assert not whole_pairs.shear[~touching].any() and not whole_pairs.fn[~touching].any()  # erased
-    # the threaded pass: the same pair state and energy terms to the bit, and its slots summed in the
-    # sphere pass's order give the serial sums (to 1e-15: NumPy's products and sums do not fuse the
-    # multiply-adds the kernel fuses)
-    split_pairs, split_e = pairs(), np.zeros((n_pairs, S.EP_SIZE))
+    # the threaded pass, its list cut into 3 chunks: the same pair state and energy terms to the bit;
+    # the spheres its chunks own hold the serial sums to the bit, and the border spheres' slots summed
+    # in the sphere pass's order give them (to 1e-15: NumPy's products and sums do not fuse the
+    # multiply-adds the kernel fuses; test_threaded_step_gives_the_serial_bits_for_any_chunks checks
+    # the sphere pass's own sums to the bit)
+    split_spheres, split_pairs, split_e = spheres(), pairs(), np.zeros((n_pairs, S.EP_SIZE))
     scratch = S.new_scratch(n, n_pairs)
     passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot, scratch.adj_pair)
-    passes.pair_forces_split(spheres(), split_pairs, n_pairs, coef, dt, scratch, None if frozen else split_e, sleepers)
+    passes.build_chunks(n, pi, pj, n_pairs, 3, scratch.chunk_start, scratch.chunk_of, scratch.owned_start, scratch.owned)
+    owned = scratch.chunk_of >= 0
+    assert owned.any() and not owned.all()  # both kinds of sphere are exercised
+    passes.pair_forces_chunked(split_spheres, split_pairs, n_pairs, coef, dt, scratch, 3,
+                               None if frozen else split_e, sleepers)
     for a, b in zip(whole_pairs, split_pairs):
         assert np.array_equal(a, b)
     assert np.array_equal(whole_e, split_e)
+    assert np.array_equal(split_spheres.force[owned], whole.force[owned])
+    assert np.array_equal(split_spheres.torque[owned], whole.torque[owned])
     force = np.zeros((n, 3))
     torque = np.zeros((n, 3))
-    for s in range(n):
+    for s in np.flatnonzero(~owned):
         for a in range(scratch.adj_start[s], scratch.adj_start[s + 1]):
             force[s] += scratch.contrib[a, 0:3]
             torque[s] += scratch.contrib[a, 3] * scratch.contrib[a, 4:7]
-    np.testing.assert_allclose(force, whole.force, rtol=0, atol=1e-15 * np.abs(whole.force).max())
-    np.testing.assert_allclose(torque, whole.torque, rtol=0, atol=1e-15 * np.abs(whole.torque).max())
+    np.testing.assert_allclose(force[~owned], whole.force[~owned], rtol=0, atol=1e-15 * np.abs(whole.force).max())
+    np.testing.assert_allclose(torque[~owned], whole.torque[~owned], rtol=0, atol=1e-15 * np.abs(whole.torque).max())
     if frozen:  # a pair of two sleepers adds nothing and keeps its state
         both = np.flatnonzero(asleep[pi] & asleep[pj])
         assert not scratch.contrib[scratch.slot[both].ravel()].any()
         assert np.array_equal(split_pairs.shear[both], shear[both])
+
+
+@pytest.mark.parametrize("n_chunks", [1, 2, 3, 7, 64])
+def test_threaded_step_gives_the_serial_bits_for_any_chunks(law, n_chunks):
+    """The threaded passes (the pair list cut into ``n_chunks``, passes.build_chunks) give the serial
+    step's forces, torques and springs to the bit, whatever the cut: its own spheres' sums are taken
+    in the chunks, its border spheres' in the sphere pass, both in list order. 64 chunks on 153 pairs
+    leaves most spheres on a border."""
+    rng = np.random.default_rng(7)
+    pos, vel, omega, radius = random_config(rng, n=18)
+    n = pos.shape[0]
+    coef = law.coefficient_table()
+    pi, pj = (np.array(ix, dtype=np.int64) for ix in np.triu_indices(n, 1))
+    d = pos[pj] - pos[pi]
+    shear = rng.normal(size=(pi.shape[0], 3)) * 10 ** rng.uniform(-5, -1, size=(pi.shape[0], 1))
+    normal = d / np.linalg.norm(d, axis=1)[:, None]
+    xmin = pos[:, 0].min()
+    boxes = [(np.array([xmin - RADIUS - 0.01, -1.0, 0.0]), np.array([xmin - RADIUS + 1e-4, 1.0, 0.17 * 2 * RADIUS]),
+              np.array([0.02, 0.0, 0.0]))]
+    floor_shear = rng.normal(size=(n, 3)) * 1e-3
+    plate_shear = rng.normal(size=(n, 1, 3)) * 1e-3
+    out = {}
+    for kernel in ("serial", "threaded"):
+        springs = [shear.copy(), normal.copy(), floor_shear.copy(), plate_shear.copy(), np.zeros((n, 1, 3))]
+        force, torque = step_forces(kernel, pos, vel, omega, radius, pi, pj, springs[0], springs[1],
+                                    np.array([0.03, -0.01, 0.0]), springs[2], boxes, springs[3], springs[4], coef, 4e-5,
+                                    n_chunks)
+        out[kernel] = (force.copy(), torque.copy(), *springs)
+    assert np.abs(out["serial"][0]).max() > 0
+    for a, b in zip(out["serial"], out["threaded"]):
+        assert np.array_equal(a, b)

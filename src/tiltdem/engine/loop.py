@@ -23,10 +23,17 @@ from . import energy as EN
 from .columns import TRACE_COLUMNS  # noqa: F401 (re-exported)
 from .forces import pair_forces
 from .neighbors import build_pair_list, build_plate_candidates, carry_history
-from .passes import build_adjacency, build_candidate_start, pair_forces_split, sphere_pass_serial, sphere_pass_threaded
+from .passes import (
+    build_adjacency,
+    build_candidate_start,
+    build_chunks,
+    pair_forces_chunked,
+    sphere_pass_serial,
+    sphere_pass_threaded,
+)
 from .removal import EXTRACTED, KEPT, MIGRATED, REMOVED_BY_USER  # noqa: F401 (re-exported)
 from .sleep import apply_changes, wake_all  # noqa: F401 (wake_all re-exported)
-from .state import LAW_SPHERE
+from .state import LAW_SPHERE, MAX_CHUNKS
 
 # why run_steps returned
 OK, UNSTABLE, PAIRS_FULL = 0, 1, 2
@@ -111,16 +118,16 @@ def rebuild(spheres, pairs, walls, skin, counts, scratch):
 
 
 @njit(**KERNEL)
-def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, trace, sleep):
+def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, trace, sleep, n_chunks):
     """Advance the scene by ``n_steps`` steps. Returns (steps done, why, detail): why is OK,
     UNSTABLE (detail: the first sphere too fast or not finite) or PAIRS_FULL (detail: the pairs the
     list needs; the step was not done).
 
     With ``params.threaded`` the passes run threaded (``engine.passes``: the same bits as the
-    serial step, for any number of threads). With ``params.track_energy`` the passes' energy builds
-    also fill the energy balance (``engine.energy``); the trajectory is the same either way. With
-    ``params.sleeping`` spheres at rest sleep (``engine.sleep``; not with the energy balance),
-    except while the container moves, when all are awake."""
+    serial step, for any number of threads), the pair list cut into ``n_chunks`` chunks (one per
+    thread). With ``params.track_energy`` the passes' energy builds also fill the energy balance
+    (``engine.energy``); the trajectory is the same either way. With ``params.sleeping`` spheres at
+    rest sleep (``engine.sleep``; not with the energy balance), except while the container moves, when all are awake."""
     dt = params.dt
     pos, vel, omega, active = spheres.pos, spheres.vel, spheres.omega, spheres.active
     force, torque = spheres.force, spheres.torque
@@ -136,8 +143,12 @@ def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, tra
     sleeping = params.sleeping
     # the lists may have been rebuilt outside the loop (Scene.refresh_neighbours)
     build_candidate_start(n, walls.cand_s, counts.n_cand[0], scratch.cand_start)
+    n_chunks = min(max(n_chunks, 1), MAX_CHUNKS)  # the threaded pair pass's chunks: the bits do not depend on it
     if threaded or sleeping:
         build_adjacency(n, pairs.i, pairs.j, counts.n_pairs[0], scratch.adj_start, scratch.slot, scratch.adj_pair)
+    if threaded:
+        build_chunks(n, pairs.i, pairs.j, counts.n_pairs[0], n_chunks, scratch.chunk_start, scratch.chunk_of,
+                     scratch.owned_start, scratch.owned)
     for s in range(n_steps):
         step = counts.step[0]
         t = step * dt
@@ -149,6 +160,9 @@ def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, tra
             if threaded or sleeping:
                 build_adjacency(n, pairs.i, pairs.j, counts.n_pairs[0], scratch.adj_start, scratch.slot,
                                 scratch.adj_pair)
+            if threaded:
+                build_chunks(n, pairs.i, pairs.j, counts.n_pairs[0], n_chunks, scratch.chunk_start, scratch.chunk_of,
+                             scratch.owned_start, scratch.owned)
         container_velocity(t, params, vc)
         for q in range(3):
             floor_vel[q] = vc[q] if params.floor_moves else 0.0
@@ -186,18 +200,18 @@ def run_steps(n_steps, params, counts, spheres, pairs, walls, scratch, book, tra
                                                                             book.e_wall, book.vbar)
                 EN.sphere_energy_serial(n, book, spheres, walls, params, wall_v)
                 EN.pair_energy_serial(n_pairs, pairs, spheres.radius, book, kn_sphere, dt)
-        else:  # threaded: pairs into their spheres' slots, then every sphere sums its own
+        else:  # threaded: each chunk of pairs into its own spheres, the border spheres' shares into slots
             if sleeping:
-                pair_forces_split(spheres, pairs, n_pairs, params.coef, dt, scratch, None, sleep.asleep)
+                pair_forces_chunked(spheres, pairs, n_pairs, params.coef, dt, scratch, n_chunks, None, sleep.asleep)
                 bad, max_disp2, removed, integrated, changes = sphere_pass_threaded(
                     n, True, spheres, walls, params, scratch, box_vel, floor_vel, step + 1, None, None, None, sleep,
                     not moving)
             elif not track:
-                pair_forces_split(spheres, pairs, n_pairs, params.coef, dt, scratch)
+                pair_forces_chunked(spheres, pairs, n_pairs, params.coef, dt, scratch, n_chunks)
                 bad, max_disp2, removed, integrated, _ = sphere_pass_threaded(n, True, spheres, walls, params,
                                                                               scratch, box_vel, floor_vel, step + 1)
             else:
-                pair_forces_split(spheres, pairs, n_pairs, params.coef, dt, scratch, book.e_pair)
+                pair_forces_chunked(spheres, pairs, n_pairs, params.coef, dt, scratch, n_chunks, book.e_pair)
                 bad, max_disp2, removed, integrated, _ = sphere_pass_threaded(n, True, spheres, walls, params,
                                                                               scratch, box_vel, floor_vel, step + 1,
                                                                               book.e_sphere, book.e_wall, book.vbar)

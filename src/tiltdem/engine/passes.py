@@ -2,29 +2,32 @@
 can run on threads and still give the same bits as on one.
 
 1. Pair pass, over the pairs of the Verlet list. Serial: ``forces.pair_forces`` adds every pair
-   straight into force and torque. Threaded: ``pair_forces_split`` writes each pair's share to a
-   slot of each of its two spheres (``slot[k]``, from ``build_adjacency``): force (3), lever arm a
+   straight into force and torque, in list order. Threaded: ``pair_forces_chunked`` splits the list
+   into one chunk per thread (``build_chunks``). A sphere whose pairs all lie in one chunk (almost
+   all: the list is sorted by sphere, and spheres are numbered row by row) is that chunk's, which
+   adds its pairs straight in, as the serial loop does. A border sphere, with pairs in two chunks,
+   gets each pair's share in a slot (``slot[k]``, from ``build_adjacency``): force (3), lever arm a
    and n x F (3), so that the torque is a (n x F) as in the serial loop.
 2. Sphere pass (``sphere_pass_serial``/``sphere_pass_threaded``, over the spheres): a threaded
-   step first sums each sphere's slots in ascending pair order (the serial loop's order); then
-   every sphere gets its plates in ascending order (``cand_start``, from ``build_candidate_start``)
-   and the floor, the leapfrog (``integrate.leapfrog_sphere``) and the removal check
-   (``removal.removal_reason``).
+   step first sums each border sphere's slots in ascending pair order (the serial loop's order);
+   then every sphere gets its plates in ascending order (``cand_start``, from
+   ``build_candidate_start``) and the floor, the leapfrog (``integrate.leapfrog_sphere``) and the
+   removal check (``removal.removal_reason``).
 
 Every sphere's sums are taken in the same order with the same operations (even the same fused
-multiply-adds) on either path, so a run gives the same bits for any ``threads`` (tested). The
-reductions (largest displacement, first unstable sphere, any removal) are a max, a min and a
-count, which do not depend on the order. Only the kinetic-energy trace, a float sum, stays serial.
+multiply-adds) on either path, so a run gives the same bits for any ``threads`` and any number of
+chunks (tested). The reductions (largest displacement, first unstable sphere, any removal) are a
+max, a min and a count, which do not depend on the order. Only the kinetic-energy trace, a float
+sum, stays serial.
 
 With the energy balance (``engine.energy``) both passes also store what its passes after the
 leapfrog need (overlaps, slip losses, v(n-1/2)); without it they compile to their code without.
 
 The sphere pass is one source built twice (``numerics.serial_and_threaded``): the serial build
 starts no threading layer (``threads = 1``, the default), the threaded one runs on Numba's threads.
-The threaded step costs 15-25 % more than the serial one on one thread (the slots; docs/performance.md),
-which is why the serial step keeps ``forces.pair_forces``. Both pair passes take the pairs two by two and
-compute two touching pairs' laws together, before storing either (docs/performance.md: the CPU
-overlaps the two chains of dependent operations; 10 % on the settled monolayer).
+Both pair passes take the pairs two by two and compute two touching pairs' laws together, before
+storing either (docs/performance.md: the CPU overlaps the two chains of dependent operations; 10 %
+on the settled monolayer).
 """
 
 from __future__ import annotations
@@ -98,11 +101,49 @@ def build_candidate_start(n, cand_s, n_cand, cand_start):
         cand_start[s + 1] += cand_start[s]
 
 
+@njit(**KERNEL)
+def build_chunks(n, pair_i, pair_j, n_pairs, n_chunks, chunk_start, chunk_of, owned_start, owned):
+    """Split the first ``n_pairs`` pairs into ``n_chunks`` chunks of about equal length for the
+    threaded pair pass: chunk c is pairs chunk_start[c]:chunk_start[c + 1] (even bounds, so that
+    pairs 2h and 2h + 1 share a chunk). A sphere whose pairs all lie in chunk c is that chunk's
+    (chunk_of[s] = c, listed in owned[owned_start[c]:owned_start[c + 1]]): the chunk zeroes its force
+    and torque and adds its pairs straight in, in list order. The others (chunk_of[s] = -1: pairs in
+    two or more chunks, a border sphere, or none) get their pairs' shares in their slots, which the
+    sphere pass sums in list order. Either way every sphere's sums are the serial loop's."""
+    n_half = (n_pairs + 1) // 2
+    for c in range(n_chunks + 1):
+        chunk_start[c] = min(2 * ((c * n_half) // n_chunks), n_pairs)
+    for s in range(n):
+        chunk_of[s] = -2  # no pair yet
+    for c in range(n_chunks):
+        for k in range(chunk_start[c], chunk_start[c + 1]):
+            i = pair_i[k]
+            j = pair_j[k]
+            chunk_of[i] = c if chunk_of[i] == -2 or chunk_of[i] == c else -1
+            chunk_of[j] = c if chunk_of[j] == -2 or chunk_of[j] == c else -1
+    for c in range(n_chunks + 1):
+        owned_start[c] = 0
+    for s in range(n):
+        if chunk_of[s] == -2:
+            chunk_of[s] = -1
+        if chunk_of[s] >= 0:
+            owned_start[chunk_of[s] + 1] += 1
+    for c in range(n_chunks):
+        owned_start[c + 1] += owned_start[c]
+    fill = owned_start[:n_chunks].copy()
+    for s in range(n):
+        c = chunk_of[s]
+        if c >= 0:
+            owned[fill[c]] = s
+            fill[c] += 1
+
+
 @njit(inline="always", **KERNEL)
-def split_pair(k, si, sj, pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz,
-               ftx, fty, ftz):
-    """Pair k's new state into the pair arrays and its share of force and torque into its spheres'
-    slots si (sphere i) and sj (sphere j)."""
+def scatter_pair(k, i, j, own_i, own_j, si, sj, pair_shear, pair_normal, pair_fn, pair_ft, force, torque, contrib,
+                 nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz):
+    """Pair k's new state into the pair arrays, and its share of force and torque into its spheres:
+    straight into force and torque for a sphere its chunk owns (``own_i``, ``own_j``: the operations of
+    ``forces.store_pair``), else into its slot (si for sphere i, sj for j; summed by the sphere pass)."""
     pair_shear[k, 0] = fsx
     pair_shear[k, 1] = fsy
     pair_shear[k, 2] = fsz
@@ -120,17 +161,36 @@ def split_pair(k, si, sj, pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx
     cy = nz * fx - nx * fz
     cz = nx * fy - ny * fx
     # the force on j is F, on i -F; the torques: T_i = -a1 (n x F), T_j = a2 (n x F)
-    contrib[sj, S_F] = fx
-    contrib[sj, S_F + 1] = fy
-    contrib[sj, S_F + 2] = fz
-    contrib[sj, S_A] = a2
-    contrib[si, S_F] = -fx
-    contrib[si, S_F + 1] = -fy
-    contrib[si, S_F + 2] = -fz
-    contrib[si, S_A] = -a1
-    contrib[si, S_C] = contrib[sj, S_C] = cx
-    contrib[si, S_C + 1] = contrib[sj, S_C + 1] = cy
-    contrib[si, S_C + 2] = contrib[sj, S_C + 2] = cz
+    if own_j:
+        force[j, 0] += fx
+        force[j, 1] += fy
+        force[j, 2] += fz
+        torque[j, 0] += a2 * cx
+        torque[j, 1] += a2 * cy
+        torque[j, 2] += a2 * cz
+    else:
+        contrib[sj, S_F] = fx
+        contrib[sj, S_F + 1] = fy
+        contrib[sj, S_F + 2] = fz
+        contrib[sj, S_A] = a2
+        contrib[sj, S_C] = cx
+        contrib[sj, S_C + 1] = cy
+        contrib[sj, S_C + 2] = cz
+    if own_i:
+        force[i, 0] -= fx
+        force[i, 1] -= fy
+        force[i, 2] -= fz
+        torque[i, 0] -= a1 * cx
+        torque[i, 1] -= a1 * cy
+        torque[i, 2] -= a1 * cz
+    else:
+        contrib[si, S_F] = -fx
+        contrib[si, S_F + 1] = -fy
+        contrib[si, S_F + 2] = -fz
+        contrib[si, S_A] = -a1
+        contrib[si, S_C] = cx
+        contrib[si, S_C + 1] = cy
+        contrib[si, S_C + 2] = cz
 
 
 @njit(inline="always", **KERNEL)
@@ -142,79 +202,96 @@ def zero_slots(si, sj, contrib):
 
 
 @njit(**PARALLEL)
-def pair_forces_split(spheres, pairs, n_pairs, coef, dt, scratch, e_pair=None, asleep=None):
-    """``forces.sphere_pair_law`` for every pair (in parallel); each pair's share of force and torque
-    into a slot of each of its spheres (``scratch.slot``, ``scratch.contrib``). ``e_pair``, ``asleep``:
-    as in ``forces.pair_forces`` (a frozen pair's slots are zero). The pairs go two by two, pair
-    2h and 2h + 1, whose laws are computed together when both touch (as in ``forces.pair_forces``)."""
+def pair_forces_chunked(spheres, pairs, n_pairs, coef, dt, scratch, n_chunks, e_pair=None, asleep=None):
+    """``forces.sphere_pair_law`` for every pair, the chunks of ``build_chunks`` in parallel (one
+    chunk per thread; the bits do not depend on ``n_chunks``). Each chunk first zeroes the force and
+    torque of its own spheres, then goes through its pairs in list order, adding each pair's share
+    straight into its own spheres and into the slots of the border ones (``scatter_pair``).
+    ``e_pair``, ``asleep``: as in ``forces.pair_forces`` (a frozen pair adds nothing; its slots are
+    zero). The pairs go two by two, pair 2h and 2h + 1, whose laws are computed together when both
+    touch (as in ``forces.pair_forces``)."""
     pos, vel, omega, radius = spheres.pos, spheres.vel, spheres.omega, spheres.radius
+    force, torque = spheres.force, spheres.torque
     pair_i, pair_j, pair_shear = pairs.i, pairs.j, pairs.shear
     pair_normal, pair_fn, pair_ft = pairs.normal, pairs.fn, pairs.ft
     slot, contrib = scratch.slot, scratch.contrib
+    chunk_start, chunk_of, owned_start, owned = scratch.chunk_start, scratch.chunk_of, scratch.owned_start, scratch.owned
     kn = coef[0, KN]
     kt = coef[0, KT]
     cn = coef[0, CN]
     ct = coef[0, CT]
     mu = coef[0, MU]
-    for h in prange((n_pairs + 1) // 2):
-        # every index and geometry name is assigned on every path, and the one-at-a-time loop below
-        # has its own (ii, jj, ex, ...): the threaded build miscomputed the second pair of a two when
-        # these were assigned only under a condition and reused below (the serial build did not)
-        k = 2 * h
-        k2 = min(k + 1, n_pairs - 1)
-        i = pair_i[k]
-        j = pair_j[k]
-        i2 = pair_i[k2]
-        j2 = pair_j[k2]
-        dx, dy, dz, rsum, r2 = pair_gap(i, j, pos, radius)
-        dx2, dy2, dz2, rsum2, r22 = pair_gap(i2, j2, pos, radius)
-        two = k2 > k and r2 <= rsum * rsum and r22 <= rsum2 * rsum2
-        if asleep is not None:
-            two = two and (asleep[i] == 0 or asleep[j] == 0) and (asleep[i2] == 0 or asleep[j2] == 0)
-        if two:
-            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
-                law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
-            nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2, slip2 = (
-                law_of_pair(k2, i2, j2, dx2, dy2, dz2, r22, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
-            if e_pair is not None:
-                e_pair[k, EP_DELTA] = delta
-                e_pair[k, EP_SLIP] = slip
-                e_pair[k2, EP_DELTA] = delta2
-                e_pair[k2, EP_SLIP] = slip2
-            split_pair(k, slot[k, 0], slot[k, 1], pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx, ny, nz, a1,
-                       a2, fn, fsx, fsy, fsz, ftx, fty, ftz)
-            split_pair(k2, slot[k2, 0], slot[k2, 1], pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx2, ny2,
-                       nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2)
-            continue
-        for kk in range(k, min(k + 2, n_pairs)):  # one at a time
-            ii = pair_i[kk]
-            jj = pair_j[kk]
-            si = slot[kk, 0]
-            sj = slot[kk, 1]
-            if asleep is not None and asleep[ii] != 0 and asleep[jj] != 0:
-                zero_slots(si, sj, contrib)
-                continue
-            ex, ey, ez, rs, q2 = pair_gap(ii, jj, pos, radius)
-            if q2 > rs * rs:
+    for c in prange(n_chunks):
+        for a in range(owned_start[c], owned_start[c + 1]):
+            s = owned[a]
+            for q in range(3):
+                force[s, q] = 0.0
+                torque[s, q] = 0.0
+        for h in range(chunk_start[c] // 2, (chunk_start[c + 1] + 1) // 2):
+            # every index and geometry name is assigned on every path, and the one-at-a-time loop below
+            # has its own (ii, jj, ex, ...): the threaded build miscomputed the second pair of a two when
+            # these were assigned only under a condition and reused below (the serial build did not)
+            k = 2 * h
+            k2 = min(k + 1, n_pairs - 1)
+            i = pair_i[k]
+            j = pair_j[k]
+            i2 = pair_i[k2]
+            j2 = pair_j[k2]
+            dx, dy, dz, rsum, r2 = pair_gap(i, j, pos, radius)
+            dx2, dy2, dz2, rsum2, r22 = pair_gap(i2, j2, pos, radius)
+            two = k2 > k and r2 <= rsum * rsum and r22 <= rsum2 * rsum2
+            if asleep is not None:
+                two = two and (asleep[i] == 0 or asleep[j] == 0) and (asleep[i2] == 0 or asleep[j2] == 0)
+            if two:
+                nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
+                    law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu,
+                                dt))
+                nx2, ny2, nz2, a12, a22, fn2, fsx2, fsy2, fsz2, ftx2, fty2, ftz2, delta2, slip2 = (
+                    law_of_pair(k2, i2, j2, dx2, dy2, dz2, r22, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn,
+                                ct, mu, dt))
                 if e_pair is not None:
-                    e_pair[kk, EP_DELTA] = -1.0
-                    e_pair[kk, EP_SLIP] = spring_energy(pair_shear[kk, 0], pair_shear[kk, 1], pair_shear[kk, 2], kt)
-                erase_pair(kk, pair_shear, pair_normal, pair_fn, pair_ft)
-                zero_slots(si, sj, contrib)
+                    e_pair[k, EP_DELTA] = delta
+                    e_pair[k, EP_SLIP] = slip
+                    e_pair[k2, EP_DELTA] = delta2
+                    e_pair[k2, EP_SLIP] = slip2
+                scatter_pair(k, i, j, chunk_of[i] >= 0, chunk_of[j] >= 0, slot[k, 0], slot[k, 1], pair_shear,
+                             pair_normal, pair_fn, pair_ft, force, torque, contrib, nx, ny, nz, a1, a2, fn, fsx, fsy,
+                             fsz, ftx, fty, ftz)
+                scatter_pair(k2, i2, j2, chunk_of[i2] >= 0, chunk_of[j2] >= 0, slot[k2, 0], slot[k2, 1], pair_shear,
+                             pair_normal, pair_fn, pair_ft, force, torque, contrib, nx2, ny2, nz2, a12, a22, fn2, fsx2,
+                             fsy2, fsz2, ftx2, fty2, ftz2)
                 continue
-            nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
-                law_of_pair(kk, ii, jj, ex, ey, ez, q2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct, mu, dt))
-            if e_pair is not None:
-                e_pair[kk, EP_DELTA] = delta
-                e_pair[kk, EP_SLIP] = slip
-            split_pair(kk, si, sj, pair_shear, pair_normal, pair_fn, pair_ft, contrib, nx, ny, nz, a1, a2, fn, fsx,
-                       fsy, fsz, ftx, fty, ftz)
+            for kk in range(k, min(k + 2, n_pairs)):  # one at a time
+                ii = pair_i[kk]
+                jj = pair_j[kk]
+                si = slot[kk, 0]
+                sj = slot[kk, 1]
+                if asleep is not None and asleep[ii] != 0 and asleep[jj] != 0:
+                    zero_slots(si, sj, contrib)
+                    continue
+                ex, ey, ez, rs, q2 = pair_gap(ii, jj, pos, radius)
+                if q2 > rs * rs:
+                    if e_pair is not None:
+                        e_pair[kk, EP_DELTA] = -1.0
+                        e_pair[kk, EP_SLIP] = spring_energy(pair_shear[kk, 0], pair_shear[kk, 1], pair_shear[kk, 2],
+                                                            kt)
+                    erase_pair(kk, pair_shear, pair_normal, pair_fn, pair_ft)
+                    zero_slots(si, sj, contrib)
+                    continue
+                nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz, delta, slip = (
+                    law_of_pair(kk, ii, jj, ex, ey, ez, q2, vel, omega, radius, pair_normal, pair_shear, kn, kt, cn, ct,
+                                mu, dt))
+                if e_pair is not None:
+                    e_pair[kk, EP_DELTA] = delta
+                    e_pair[kk, EP_SLIP] = slip
+                scatter_pair(kk, ii, jj, chunk_of[ii] >= 0, chunk_of[jj] >= 0, si, sj, pair_shear, pair_normal, pair_fn,
+                             pair_ft, force, torque, contrib, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz)
 
 
 def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel, step1, e_sphere=None, e_wall=None,
                  vbar=None, sleep=None, may_sleep=False):
-    """Every sphere: its forces (pair slots if ``gather``, else force/torque already hold the pairs'
-    sums; then plates, floor), the leapfrog and the removal check.
+    """Every sphere: its forces (force/torque hold the pairs' sums, but for ``gather`` the border spheres of
+    the threaded pair pass, whose slots it sums; then plates, floor), the leapfrog and the removal check.
 
     Returns (bad, max_disp2, removed, integrated, changes): the first sphere whose speed is not
     finite or above ``vmax`` [m/s] (-1 if none), the largest squared displacement [m^2] since
@@ -242,7 +319,7 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
     floor_z, floor_shear, floor_fn, floor_ft = walls.floor_z[0], walls.floor_shear, walls.floor_fn, walls.floor_ft
     box_lo, box_hi, cand_p = walls.box_lo, walls.box_hi, walls.cand_p
     plate_shear, plate_normal, plate_fn, plate_ft = walls.plate_shear, walls.plate_normal, walls.plate_fn, walls.plate_ft
-    adj_start, contrib, cand_start = scratch.adj_start, scratch.contrib, scratch.cand_start
+    adj_start, contrib, cand_start, chunk_of = scratch.adj_start, scratch.contrib, scratch.cand_start, scratch.chunk_of
     coef, gravity, dt, cundall, has_floor = params.coef, params.gravity, params.dt, params.cundall, params.has_floor
     kn, kt, cn, ct, mu = coef[1, KN], coef[1, KT], coef[1, CN], coef[1, CT], coef[1, MU]
     vmax2 = params.vmax * params.vmax
@@ -268,7 +345,8 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
         frozen_torque = sleep.frozen_torque
         change = sleep.change
     for s in prange(n):
-        if gather:
+        border = gather and chunk_of[s] < 0  # its pairs' shares are in its slots (build_chunks)
+        if border:
             for q in range(3):
                 force[s, q] = 0.0
                 torque[s, q] = 0.0
@@ -282,7 +360,7 @@ def _sphere_pass(n, gather, spheres, walls, params, scratch, box_vel, floor_vel,
             continue
         if e_sphere is not None:
             e_sphere[s, ES_SEEN] = 1.0
-        if gather:
+        if border:
             for a in range(adj_start[s], adj_start[s + 1]):
                 for q in range(3):
                     force[s, q] += contrib[a, S_F + q]

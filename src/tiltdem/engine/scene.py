@@ -371,12 +371,14 @@ class Scene:
     def _run_compiled(self, n_steps: int) -> tuple[int, int, int]:
         if self.tracks_energy and not self._energy_started:
             self._start_energy()
+        n_chunks = 1
         if self.params.threaded:
             import numba
 
-            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+            n_chunks = min(self.threads, numba.config.NUMBA_NUM_THREADS)
+            numba.set_num_threads(n_chunks)
         done, why, detail = L.run_steps(n_steps, self.params, self.counts, self.spheres, self.pairs, self.walls,
-                                        self.scratch, self.book, self.trace, self.sleep)
+                                        self.scratch, self.book, self.trace, self.sleep, n_chunks)
         return int(done), int(why), int(detail)
 
     # ------------------------------------------------------------------ sleeping spheres

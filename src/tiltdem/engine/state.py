@@ -36,6 +36,8 @@ from .columns import TRACE_COLUMNS
 LAW_SPHERE, LAW_WALL = 0, 1
 # the slots of a pair's share of force and torque in the threaded pair pass (engine.passes)
 SLOT_SIZE = 7
+# the most chunks the threaded pair pass splits the list into (one per thread; config.threads <= 256)
+MAX_CHUNKS = 256
 # per-sphere energy terms of a step (engine.energy's ES_* columns) and per-pair terms (EP_*)
 ES_SIZE = 10
 EP_SIZE = 6
@@ -145,6 +147,10 @@ class Scratch(NamedTuple):
     adj_pair: np.ndarray    # (2 capacity,) the pair of each slot
     contrib: np.ndarray     # (2 capacity, SLOT_SIZE) the pairs' shares of force and torque
     cand_start: np.ndarray  # (n + 1,) sphere s's plate candidates are cand_start[s]:cand_start[s + 1]
+    chunk_start: np.ndarray  # (MAX_CHUNKS + 1,) the threaded pair pass's chunk c is pairs chunk_start[c]:chunk_start[c + 1]
+    chunk_of: np.ndarray    # (n,) the chunk that holds all of sphere s's pairs (-1: pairs in several chunks, or none)
+    owned_start: np.ndarray  # (MAX_CHUNKS + 1,) chunk c's spheres are owned[owned_start[c]:owned_start[c + 1]]
+    owned: np.ndarray       # (n,) the spheres with chunk_of >= 0, by chunk
 
 
 class Sleep(NamedTuple):
@@ -230,7 +236,9 @@ def new_scratch(n: int, capacity: int) -> Scratch:
                    tmp_fn=np.zeros(capacity), tmp_ft=np.zeros((capacity, 3)),
                    adj_start=np.zeros(n + 1, dtype=np.int64), slot=np.zeros((capacity, 2), dtype=np.int64),
                    adj_pair=np.zeros(2 * capacity, dtype=np.int64),
-                   contrib=np.zeros((2 * capacity, SLOT_SIZE)), cand_start=np.zeros(n + 1, dtype=np.int64))
+                   contrib=np.zeros((2 * capacity, SLOT_SIZE)), cand_start=np.zeros(n + 1, dtype=np.int64),
+                   chunk_start=np.zeros(MAX_CHUNKS + 1, dtype=np.int64), chunk_of=np.full(n, -1, dtype=np.int64),
+                   owned_start=np.zeros(MAX_CHUNKS + 1, dtype=np.int64), owned=np.zeros(n, dtype=np.int64))
 
 
 def new_sleep(n: int) -> Sleep:
