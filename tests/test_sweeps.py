@@ -502,6 +502,21 @@ def test_the_estimate_knows_the_adaptive_interval():
 
 
 @pytest.mark.unit
+def test_the_estimate_of_a_run_without_avalanche_is_the_measured_one():
+    """Below 16 deg a run extracts (nearly) every sphere and most of its adaptive intervals run to
+    the cap: the estimate's extraction sphere-steps against the 15 runs of
+    benchmarks/results/no_avalanche_s1.jsonl (90 spheres, theta = 10, 12, 14 deg; mean 1.67e8) within
+    10 % (the estimate takes the three angles' mean factor), and the fixed interval's above it."""
+    from tiltdem.sweeps.estimate import run_particle_steps, stage_particle_steps
+
+    adaptive = RunConfig(scale=1, theta=12.0, adaptive_interval=True)
+    extractions = run_particle_steps(adaptive) - stage_particle_steps(adaptive)
+    assert 0.9 * 1.669e8 < extractions < 1.1 * 1.669e8
+    fixed = RunConfig(scale=1, theta=12.0)
+    assert run_particle_steps(fixed) - stage_particle_steps(fixed) > 1.2 * extractions
+
+
+@pytest.mark.unit
 def test_calibration_rates_interpolate_and_fall_back_to_the_reference(tmp_path, monkeypatch):
     """Rates between measured sizes are interpolated in log N0 and held outside them; a calibration
     file measured with another engine, or none, gives the reference with a note saying so."""

@@ -17,9 +17,11 @@ extraction with one sphere fewer each time. Three inputs, each measured:
   measured ratio of sleeping to plain runs per N0 (``SLEEPING_WALL``, side by side in the
   equivalence study), held beyond the measured sizes (the gain grows with N0, so an upper bound).
 * **the number of extractions**, by the predicted regime: none below the paper's lower critical
-  angle (16 deg: every sphere, up to ``max_extractions``), else a triggered avalanche at eq. 6's n_c
-  for the paper's z_0 and z_c (``model.paper_n_c``, about N0/10). This is the weakest input: instant
-  avalanches (large theta, low mu, low fences) end at n = 0, so for sweeps with many of them the
+  angle (16 deg: every sphere, up to ``max_extractions``; a whole run of that kind costs the
+  measured ``NO_AVALANCHE_STEPS`` times that, its intervals being longer than quiet ones), else a
+  triggered avalanche at eq. 6's n_c for the paper's z_0 and z_c (``model.paper_n_c``, about
+  N0/10). This is the weakest input: instant avalanches (large theta, low mu, low fences) end at
+  n = 0, so for sweeps with many of them the
   estimate is an upper bound. ``tiltdem catalog`` shows each sweep's estimate against its measured
   time, per scale and regime.
 """
@@ -55,12 +57,23 @@ DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 
 # Wall time of a run's extractions with sleeping spheres over the same runs without, per N0 (the
 # adaptive interval, the default sleep thresholds). Measured side by side, whole runs, wall per
-# simulated second: 846 spheres at mu = 0.6, 0.54 (benchmarks/results/sleeping_boundary_s3.md); 90
+# simulated second: 846 spheres at mu = 0.6, 0.61 over 40 seeds (0.54 over the first 20;
+# benchmarks/results/sleeping_boundary_s3b.md, seeds 21-40 run beside other jobs, both variants alike); 90
 # spheres at theta = 16 deg, 1.05 (no gain; sleeping_boundary_s1.md), taken as 1. 372 spheres: its
 # sphere-step ratio (1.97x, sleeping.md) times the wall per integrated sphere-step that the first
 # study measured side by side (1.3x the plain one's; sleeping_first.md): 0.66. Used for every
 # sleeping run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound.
-SLEEPING_WALL = {90: 1.0, 372: 0.66, 846: 0.56}
+SLEEPING_WALL = {90: 1.0, 372: 0.66, 846: 0.61}
+
+# Sphere-steps of the extractions of a run that does not avalanche (theta below the lower critical
+# angle) over the model's (every sphere extracted one at a time, each interval of the protocol's
+# mean length: ADAPTIVE_QUIET or the fixed interval), per protocol. Measured at N0 = 90, theta =
+# 10, 12 and 14 deg, 5 seeds each, adaptive interval (benchmarks/results/no_avalanche_s1.md,
+# 2026-12-21): 1.84 +- 0.12. Such piles are not the quiet piles of theta = 20 deg: most of their
+# intervals run to the 3 s cap (median 2.7-2.9 s), while migrations empty them a little sooner
+# (81-90 extractions at 10-12 deg, 55-59 at 14 deg). The fixed interval's factor is what the same
+# runs' extraction counts give with 3 s intervals: 0.84. Held at every N0 (not measured beyond 90).
+NO_AVALANCHE_STEPS = {"adaptive": 1.84, "fixed": 0.84}
 
 
 def interpolate_log_n0(table: dict[int, float], n0: int) -> float:
@@ -216,6 +229,8 @@ def run_particle_steps(cfg: RunConfig) -> float:
     extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1))  # sum over k = 1..n of N0 - k
     if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap
         extraction += (cfg.interval - per) / cfg.dt * (n0 - n)
+    if cfg.theta < PAPER_LOWER_CRITICAL_ANGLE and n == n0:  # no avalanche, run to its end: measured
+        extraction *= NO_AVALANCHE_STEPS["adaptive" if cfg.adaptive_interval else "fixed"]
     if cfg.sleeping:  # in plain-step equivalents: what the calibration's rate prices
         extraction *= interpolate_log_n0(SLEEPING_WALL, n0)
     return stage_particle_steps(cfg) + extraction
