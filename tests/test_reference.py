@@ -197,6 +197,8 @@ def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed, frozen
     # multiply-adds the kernel fuses; test_threaded_step_gives_the_serial_bits_for_any_chunks checks
     # the sphere pass's own sums to the bit)
     split_spheres, split_pairs, split_e = spheres(), pairs(), np.zeros((n_pairs, S.EP_SIZE))
+    split_spheres.force[:] = np.nan  # a chunk must zero its own spheres before it adds to them
+    split_spheres.torque[:] = np.nan
     scratch = S.new_scratch(n, n_pairs)
     passes.build_adjacency(n, pi, pj, n_pairs, scratch.adj_start, scratch.slot, scratch.adj_pair)
     passes.build_chunks(n, pi, pj, n_pairs, 3, scratch.chunk_start, scratch.chunk_of, scratch.owned_start, scratch.owned)
@@ -227,8 +229,8 @@ def test_pairs_taken_two_by_two_give_the_bits_of_one_at_a_time(law, seed, frozen
 def test_threaded_step_gives_the_serial_bits_for_any_chunks(law, n_chunks):
     """The threaded passes (the pair list cut into ``n_chunks``, passes.build_chunks) give the serial
     step's forces, torques and springs to the bit, whatever the cut: its own spheres' sums are taken
-    in the chunks, its border spheres' in the sphere pass, both in list order. 64 chunks on 153 pairs
-    leaves most spheres on a border."""
+    in the chunks, its border spheres' in the sphere pass, both in list order. On 153 pairs of 18
+    spheres the cuts give from every sphere owned (1 chunk) to every sphere on a border (64)."""
     rng = np.random.default_rng(7)
     pos, vel, omega, radius = random_config(rng, n=18)
     n = pos.shape[0]

@@ -504,16 +504,26 @@ def test_the_estimate_knows_the_adaptive_interval():
 @pytest.mark.unit
 def test_the_estimate_of_a_run_without_avalanche_is_the_measured_one():
     """Below 16 deg a run extracts (nearly) every sphere and most of its adaptive intervals run to
-    the cap: the estimate's extraction sphere-steps against the 15 runs of
-    benchmarks/results/no_avalanche_s1.jsonl (90 spheres, theta = 10, 12, 14 deg; mean 1.67e8) within
-    10 % (the estimate takes the three angles' mean factor), and the fixed interval's above it."""
+    the cap: the estimate's extraction sphere-steps against the mean of the 15 runs of
+    benchmarks/results/no_avalanche_s1.jsonl (90 spheres, theta = 10, 12, 14 deg) within 5 % (the
+    estimate takes the three angles' mean), the fixed interval's against the same runs' spheres
+    left after each extraction times 3 s (2.50e8), and a run capped by max_extractions costed with
+    the long intervals too."""
     from tiltdem.sweeps.estimate import run_particle_steps, stage_particle_steps
 
-    adaptive = RunConfig(scale=1, theta=12.0, adaptive_interval=True)
-    extractions = run_particle_steps(adaptive) - stage_particle_steps(adaptive)
-    assert 0.9 * 1.669e8 < extractions < 1.1 * 1.669e8
-    fixed = RunConfig(scale=1, theta=12.0)
-    assert run_particle_steps(fixed) - stage_particle_steps(fixed) > 1.2 * extractions
+    results = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "no_avalanche_s1.jsonl"
+    rows = [json.loads(line) for line in results.open()]
+    measured = sum(r["sphere_steps"] for r in rows) / len(rows)
+    left_3s = sum(sum(r["rows"]["N_active"][1:]) for r in rows) / len(rows) * 3.0 / RunConfig().dt
+
+    def extractions(**fields):
+        cfg = RunConfig(scale=1, theta=12.0, **fields)
+        return run_particle_steps(cfg) - stage_particle_steps(cfg)
+
+    assert 0.95 * measured < extractions(adaptive_interval=True) < 1.05 * measured
+    assert 0.95 * left_3s < extractions() < 1.05 * left_3s
+    capped = extractions(adaptive_interval=True, max_extractions=40)
+    assert capped == pytest.approx(2.0 / RunConfig().dt * sum(90 - k for k in range(1, 41)))
 
 
 @pytest.mark.unit

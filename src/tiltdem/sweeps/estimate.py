@@ -17,8 +17,9 @@ extraction with one sphere fewer each time. Three inputs, each measured:
   measured ratio of sleeping to plain runs per N0 (``SLEEPING_WALL``, side by side in the
   equivalence study), held beyond the measured sizes (the gain grows with N0, so an upper bound).
 * **the number of extractions**, by the predicted regime: none below the paper's lower critical
-  angle (16 deg: every sphere, up to ``max_extractions``; a whole run of that kind costs the
-  measured ``NO_AVALANCHE_STEPS`` times that, its intervals being longer than quiet ones), else a
+  angle (16 deg: every sphere, up to ``max_extractions``; such a run's adaptive intervals are the
+  measured ``NO_AVALANCHE_INTERVAL``, longer than quiet ones, and migrations empty it a little
+  sooner, ``NO_AVALANCHE_EMPTYING``), else a
   triggered avalanche at eq. 6's n_c for the paper's z_0 and z_c (``model.paper_n_c``, about
   N0/10). This is the weakest input: instant avalanches (large theta, low mu, low fences) end at
   n = 0, so for sweeps with many of them the
@@ -65,15 +66,22 @@ DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 # sleeping run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound.
 SLEEPING_WALL = {90: 1.0, 372: 0.66, 846: 0.61}
 
-# Sphere-steps of the extractions of a run that does not avalanche (theta below the lower critical
-# angle) over the model's (every sphere extracted one at a time, each interval of the protocol's
-# mean length: ADAPTIVE_QUIET or the fixed interval), per protocol. Measured at N0 = 90, theta =
-# 10, 12 and 14 deg, 5 seeds each, adaptive interval (benchmarks/results/no_avalanche_s1.md,
-# 2026-12-21): 1.84 +- 0.12. Such piles are not the quiet piles of theta = 20 deg: most of their
-# intervals run to the 3 s cap (median 2.7-2.9 s), while migrations empty them a little sooner
-# (81-90 extractions at 10-12 deg, 55-59 at 14 deg). The fixed interval's factor is what the same
-# runs' extraction counts give with 3 s intervals: 0.84. Held at every N0 (not measured beyond 90).
-NO_AVALANCHE_STEPS = {"adaptive": 1.84, "fixed": 0.84}
+# Runs below the lower critical angle (no avalanche), measured at N0 = 90, theta = 10, 12 and 14 deg,
+# 5 seeds each, adaptive interval with the default criterion (benchmarks/results/no_avalanche_s1.md,
+# 2026-12-21). Such piles are not the quiet piles of theta = 20 deg: once the pile has holes a sphere
+# rolls along the fence, undamped, and most intervals run to the 3 s cap (pooled medians 2.9-3.0 s).
+# * NO_AVALANCHE_INTERVAL [s]: their adaptive intervals' mean, weighted by the spheres left (the
+#   runs' sphere-steps over the sum of the spheres left after each extraction): 2.00 s, against
+#   0.91 s for quiet piles; used for every adaptive extraction below 16 deg (never above the cap).
+# * NO_AVALANCHE_EMPTYING: the sum of the spheres left after each extraction, over the model's
+#   (every sphere extracted one at a time): 0.83 (migrations empty the pile sooner: 80-90
+#   extractions at 10-12 deg, 55-59 at 14 deg), for a run that goes to its end, either protocol
+#   (at 16 deg the fixed and adaptive runs that did not avalanche emptied after 32.6 and 34.9
+#   extractions, boundary_s1.jsonl: the protocol hardly changes it).
+# Together they give 1.83 +- 0.12 times the quiet model with the adaptive interval (2.16, 2.06, 1.25
+# at 10, 12, 14 deg). Held at every N0: not measured beyond 90 spheres.
+NO_AVALANCHE_INTERVAL = 2.00
+NO_AVALANCHE_EMPTYING = 0.83
 
 
 def interpolate_log_n0(table: dict[int, float], n0: int) -> float:
@@ -225,12 +233,15 @@ def run_particle_steps(cfg: RunConfig) -> float:
     n = expected_extractions(cfg)
     # an avalanche is expected unless below the lower critical angle or max_extractions stops it first
     triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n == paper_n_c(n0)
+    below = cfg.theta < PAPER_LOWER_CRITICAL_ANGLE  # no avalanche expected
     per = adaptive_quiet_interval(cfg) if cfg.adaptive_interval else cfg.interval
+    if cfg.adaptive_interval and below:  # piles that do not avalanche are seldom quiet (measured)
+        per = min(cfg.interval, max(per, NO_AVALANCHE_INTERVAL))
     extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1))  # sum over k = 1..n of N0 - k
     if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap
         extraction += (cfg.interval - per) / cfg.dt * (n0 - n)
-    if cfg.theta < PAPER_LOWER_CRITICAL_ANGLE and n == n0:  # no avalanche, run to its end: measured
-        extraction *= NO_AVALANCHE_STEPS["adaptive" if cfg.adaptive_interval else "fixed"]
+    if below and n == n0:  # run to its end: migrations empty it a little sooner (measured)
+        extraction *= NO_AVALANCHE_EMPTYING
     if cfg.sleeping:  # in plain-step equivalents: what the calibration's rate prices
         extraction *= interpolate_log_n0(SLEEPING_WALL, n0)
     return stage_particle_steps(cfg) + extraction
