@@ -95,31 +95,37 @@ def law_of_pair(k, i, j, dx, dy, dz, r2, vel, omega, radius, pair_normal, pair_s
 
 
 @njit(inline="always", **KERNEL)
-def store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz):
-    """Pair k's new state into ``pairs`` and its force and torques added to spheres i and j."""
-    pairs.shear[k, 0] = fsx
-    pairs.shear[k, 1] = fsy
-    pairs.shear[k, 2] = fsz
-    pairs.normal[k, 0] = nx
-    pairs.normal[k, 1] = ny
-    pairs.normal[k, 2] = nz
-    pairs.fn[k] = fn
-    pairs.ft[k, 0] = ftx
-    pairs.ft[k, 1] = fty
-    pairs.ft[k, 2] = ftz
+def pair_state_and_load(k, pair_shear, pair_normal, pair_fn, pair_ft, nx, ny, nz, fn, fsx, fsy, fsz, ftx, fty, ftz):
+    """Pair k's new state into the pair arrays of ``Pairs``. Returns the force on its sphere j,
+    F = fn n + ft [N] (3; sphere i gets -F), and n x F [N] (3): the torques are T_i = -c1 x F =
+    -a1 (n x F) and T_j = c2 x F = a2 (n x F)."""
+    pair_shear[k, 0] = fsx
+    pair_shear[k, 1] = fsy
+    pair_shear[k, 2] = fsz
+    pair_normal[k, 0] = nx
+    pair_normal[k, 1] = ny
+    pair_normal[k, 2] = nz
+    pair_fn[k] = fn
+    pair_ft[k, 0] = ftx
+    pair_ft[k, 1] = fty
+    pair_ft[k, 2] = ftz
     fx = fn * nx + ftx
     fy = fn * ny + fty
     fz = fn * nz + ftz
+    return fx, fy, fz, ny * fz - nz * fy, nz * fx - nx * fz, nx * fy - ny * fx
+
+
+@njit(inline="always", **KERNEL)
+def store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz):
+    """Pair k's new state into ``pairs`` and its force and torques added to spheres i and j."""
+    fx, fy, fz, cx, cy, cz = pair_state_and_load(k, pairs.shear, pairs.normal, pairs.fn, pairs.ft, nx, ny, nz, fn,
+                                                 fsx, fsy, fsz, ftx, fty, ftz)
     force[j, 0] += fx
     force[j, 1] += fy
     force[j, 2] += fz
     force[i, 0] -= fx
     force[i, 1] -= fy
     force[i, 2] -= fz
-    # T_i = -c1 x F = -a1 (n x F);  T_j = c2 x F = a2 (n x F)
-    cx = ny * fz - nz * fy
-    cy = nz * fx - nx * fz
-    cz = nx * fy - ny * fx
     torque[i, 0] -= a1 * cx
     torque[i, 1] -= a1 * cy
     torque[i, 2] -= a1 * cz

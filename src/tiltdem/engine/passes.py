@@ -47,6 +47,7 @@ from .forces import (
     floor_law,
     law_of_pair,
     pair_gap,
+    pair_state_and_load,
     plate_geometry,
     spring_energy,
     wall_law,
@@ -91,14 +92,22 @@ def build_adjacency(n, pair_i, pair_j, n_pairs, adj_start, slot, adj_pair):
 
 
 @njit(**KERNEL)
+def count_starts(keys, m, n_keys, start):
+    """Where each key's run begins in keys[:m] sorted by key (0 <= key < n_keys; a negative key is
+    left out): key v's entries are start[v]:start[v + 1] of that sorted list."""
+    for v in range(n_keys + 1):
+        start[v] = 0
+    for a in range(m):
+        if keys[a] >= 0:
+            start[keys[a] + 1] += 1
+    for v in range(n_keys):
+        start[v + 1] += start[v]
+
+
+@njit(**KERNEL)
 def build_candidate_start(n, cand_s, n_cand, cand_start):
     """Sphere s's plate candidates are cand_start[s]:cand_start[s+1] (the list is sphere-major)."""
-    for s in range(n + 1):
-        cand_start[s] = 0
-    for c in range(n_cand):
-        cand_start[cand_s[c] + 1] += 1
-    for s in range(n):
-        cand_start[s + 1] += cand_start[s]
+    count_starts(cand_s, n_cand, n, cand_start)
 
 
 @njit(**KERNEL)
@@ -121,15 +130,10 @@ def build_chunks(n, pair_i, pair_j, n_pairs, n_chunks, chunk_start, chunk_of, ow
             j = pair_j[k]
             chunk_of[i] = c if chunk_of[i] == -2 or chunk_of[i] == c else -1
             chunk_of[j] = c if chunk_of[j] == -2 or chunk_of[j] == c else -1
-    for c in range(n_chunks + 1):
-        owned_start[c] = 0
     for s in range(n):
         if chunk_of[s] == -2:
             chunk_of[s] = -1
-        if chunk_of[s] >= 0:
-            owned_start[chunk_of[s] + 1] += 1
-    for c in range(n_chunks):
-        owned_start[c + 1] += owned_start[c]
+    count_starts(chunk_of, n, n_chunks, owned_start)
     fill = owned_start[:n_chunks].copy()
     for s in range(n):
         c = chunk_of[s]
@@ -144,22 +148,8 @@ def scatter_pair(k, i, j, own_i, own_j, si, sj, pair_shear, pair_normal, pair_fn
     """Pair k's new state into the pair arrays, and its share of force and torque into its spheres:
     straight into force and torque for a sphere its chunk owns (``own_i``, ``own_j``: the operations of
     ``forces.store_pair``), else into its slot (si for sphere i, sj for j; summed by the sphere pass)."""
-    pair_shear[k, 0] = fsx
-    pair_shear[k, 1] = fsy
-    pair_shear[k, 2] = fsz
-    pair_normal[k, 0] = nx
-    pair_normal[k, 1] = ny
-    pair_normal[k, 2] = nz
-    pair_fn[k] = fn
-    pair_ft[k, 0] = ftx
-    pair_ft[k, 1] = fty
-    pair_ft[k, 2] = ftz
-    fx = fn * nx + ftx
-    fy = fn * ny + fty
-    fz = fn * nz + ftz
-    cx = ny * fz - nz * fy
-    cy = nz * fx - nx * fz
-    cz = nx * fy - ny * fx
+    fx, fy, fz, cx, cy, cz = pair_state_and_load(k, pair_shear, pair_normal, pair_fn, pair_ft, nx, ny, nz, fn, fsx,
+                                                 fsy, fsz, ftx, fty, ftz)
     # the force on j is F, on i -F; the torques: T_i = -a1 (n x F), T_j = a2 (n x F)
     if own_j:
         force[j, 0] += fx
