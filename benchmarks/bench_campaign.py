@@ -9,9 +9,9 @@ The sample (fixed): every scale 1-5, theta = 12 deg (no avalanche) and 20 deg (t
 sample measures at every scale. Three paths, run side by side, alternating per run:
 
 * **old**: the paper's fixed 3 s interval, every run computing its own stages;
-* **new**: the sweep defaults (``sweeps.spec.SWEEP_DEFAULTS``: the adaptive interval), the stages
-  computed once per point and shared (``protocol.initial_states``);
-* **sleeping**: new, with sleeping spheres (``sleeping = true``, default thresholds; not a default).
+* **new**: the adaptive interval, the stages computed once per point and shared
+  (``protocol.initial_states``);
+* **sleeping**: new, with sleeping spheres too: the sweep defaults (``sweeps.spec.SWEEP_DEFAULTS``).
 
 From the sample: the measured one-core rate per N0 (particle-steps per wall second, both paths'
 runs) becomes a ``sweeps.estimate.Calibration``, with which the shipped sweeps' runs are costed
@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE.parent / "src"))
 
 from tiltdem.config import RunConfig  # noqa: E402
 from tiltdem.model import PAPER_LOWER_CRITICAL_ANGLE  # noqa: E402
-from tiltdem.sweeps.estimate import SLEEPING_WALL, Calibration, human, run_seconds, sweep_seconds  # noqa: E402
+from tiltdem.sweeps.estimate import SLEEPING_WALL, SLEEPING_WALL_NO_AVALANCHE, Calibration, human, run_seconds, sweep_seconds  # noqa: E402
 from tiltdem.sweeps.spec import SWEEP_DEFAULTS, load_sweep  # noqa: E402
 
 SCALES = (1, 2, 3, 4, 5)
@@ -73,7 +73,7 @@ def with_fields(cfg: RunConfig, **fields) -> RunConfig:
 
 
 def as_old(cfg: RunConfig) -> RunConfig:
-    return with_fields(cfg, adaptive_interval=False)
+    return with_fields(cfg, adaptive_interval=False, sleeping=False)
 
 
 def main(argv=None) -> int:
@@ -99,8 +99,8 @@ def main(argv=None) -> int:
             for seed in range(1, args.seeds + 1):
                 base = {"scale": scale, "theta": theta, "seed": seed, "max_extractions": args.extractions}
                 jobs.append(({**base, "adaptive_interval": False}, None))
+                jobs.append(({**base, "adaptive_interval": True}, store))
                 jobs.append(({**base, **SWEEP_DEFAULTS}, store))
-                jobs.append(({**base, **SWEEP_DEFAULTS, "sleeping": True}, store))
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
@@ -113,7 +113,8 @@ def main(argv=None) -> int:
     lines = [f"# Campaign benchmark ({time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} cores, "
              f"load {os.getloadavg()[0]:.1f} at the end; sample took {human(elapsed)} on {args.workers} worker(s))", ""]
     lines.append(f"Sample: scales {args.scales}, theta {list(THETAS)} deg, {args.seeds} seed(s), "
-                 f"{args.extractions} extractions each; new path = {SWEEP_DEFAULTS} + shared initial states.")
+                 f"{args.extractions} extractions each; new path = the adaptive interval + shared initial states; "
+                 f"sleeping = the sweep defaults {SWEEP_DEFAULTS}.")
     lines.append("")
     lines.append("| N0 | old: wall [s] | new: wall [s] (stages once per point) | old/new | new + sleeping: wall [s] "
                  "| new/sleeping (extractions) | rate [M particle-steps/s] |")
@@ -168,9 +169,9 @@ def extrapolate(cal: Calibration) -> list[str]:
     everything = [c for runs in sweeps for c in runs]
     old = sum(run_seconds(as_old(c), cal) for c in everything) / 3600
     shared = sum(sweep_seconds([as_old(c) for c in runs], cal) for runs in sweeps) / 3600
+    adaptive = sum(sweep_seconds([with_fields(c, sleeping=False) for c in runs], cal) for runs in sweeps) / 3600
     # the shipped runs as loaded: sweep defaults applied (the file's own settings win)
-    adaptive = sum(sweep_seconds(runs, cal) for runs in sweeps) / 3600
-    sleeping = sum(sweep_seconds([with_fields(c, sleeping=True) for c in runs], cal) for runs in sweeps) / 3600
+    sleeping = sum(sweep_seconds(runs, cal) for runs in sweeps) / 3600
     lines.append("")
     lines.append(f"## The shipped campaign ({len(everything)} runs in {len(sweeps)} sweep files), one core, "
                  f"extrapolated with the sample's rates")
@@ -179,20 +180,20 @@ def extrapolate(cal: Calibration) -> list[str]:
     lines.append("|---|---|---|---|")
     lines.append(f"| old: fixed 3 s, stages per run | {old:.1f} | - | 1x |")
     lines.append(f"| + shared initial states | {shared:.1f} | {old / shared:.2f}x | {old / shared:.2f}x |")
-    lines.append(f"| + the adaptive interval (sweep default) | {adaptive:.1f} | {shared / adaptive:.2f}x | "
-                 f"{old / adaptive:.2f}x |")
-    lines.append(f"| + sleeping spheres (opt-in, `sleeping = true`) | {sleeping:.1f} | {adaptive / sleeping:.2f}x | "
+    lines.append(f"| + the adaptive interval | {adaptive:.1f} | {shared / adaptive:.2f}x | {old / adaptive:.2f}x |")
+    lines.append(f"| + sleeping spheres (the sweep defaults) | {sleeping:.1f} | {adaptive / sleeping:.2f}x | "
                  f"{old / sleeping:.2f}x |")
     lines.append("")
-    verdict = "met" if adaptive <= BAR_HOURS else "not met"
-    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The new defaults give {adaptive:.1f} h: the bar is {verdict}; "
-                 f"with sleeping spheres {sleeping:.1f} h ({'met' if sleeping <= BAR_HOURS else 'not met'}).")
+    verdict = "met" if sleeping <= BAR_HOURS else "not met"
+    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The sweep defaults give {sleeping:.1f} h: the bar is {verdict} "
+                 f"(the adaptive interval alone {adaptive:.1f} h).")
     no_av = [c for c in everything if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
-    share = sum(run_seconds(c, cal) for c in no_av) / 3600
+    share = sum(run_seconds(c, cal) for c in no_av) / 3600  # as loaded: the sweep defaults
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
-    lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} (whole runs; short "
-                 "sample runs, whose intervals are mostly the ringing every extraction wakes, gain less).")
+    lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} and, below "
+                 f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg, SLEEPING_WALL_NO_AVALANCHE = {SLEEPING_WALL_NO_AVALANCHE} "
+                 "(whole runs; short sample runs, whose intervals are mostly the ringing every extraction wakes, gain less).")
     return lines
 
 

@@ -1,6 +1,7 @@
 """The README's table of the shipped sweeps: runs and estimated one-core time of each, from the
 calibrated estimate (``tiltdem.sweeps.estimate``; ``tiltdem calibrate`` first for this machine's),
-with the paper's fixed interval beside the sweeps' default protocol.
+with the sweeps' default protocol (the adaptive interval and sleeping spheres), the adaptive interval
+alone, and the paper's fixed interval.
 
     python benchmarks/sweep_table.py
 """
@@ -21,18 +22,18 @@ from tiltdem.sweeps.spec import load_sweep  # noqa: E402
 def main() -> int:
     cal = load_calibration()
     print(f"Estimated one-core time ({cal.describe()}):\n")
-    print("| sweep file | runs | one core, sweep default | one core, fixed 3 s interval |")
-    print("|---|---:|---:|---:|")
-    totals = [0.0, 0.0]
+    print("| sweep file | runs | one core, sweep default (adaptive + sleeping) | adaptive interval alone "
+          "| fixed 3 s interval |")
+    print("|---|---:|---:|---:|---:|")
+    protocols = ({}, {"sleeping": False}, {"adaptive_interval": False, "sleeping": False})
+    totals = [0.0] * len(protocols)
     for path in sorted(glob.glob(str(ROOT / "sweeps" / "*.toml"))):
         sweep = load_sweep(path)
-        new = sweep_seconds(sweep.runs, cal)
-        old = sweep_seconds([c.model_copy(update={"adaptive_interval": False}) for c in sweep.runs], cal)
+        times = [sweep_seconds([c.model_copy(update=p) for c in sweep.runs], cal) for p in protocols]
         if not Path(path).stem.startswith(("quick", "fig2b-small")):
-            totals[0] += new
-            totals[1] += old
-        print(f"| `{Path(path).name}` ({sweep.description}) | {len(sweep)} | {human(new)} | {human(old)} |")
-    print(f"| the shipped campaign (all but quick and fig2b-small) | | {human(totals[0])} | {human(totals[1])} |")
+            totals = [a + b for a, b in zip(totals, times)]
+        print(f"| `{Path(path).name}` ({sweep.description}) | {len(sweep)} | " + " | ".join(map(human, times)) + " |")
+    print("| all but `quick` and `fig2b-small` | | " + " | ".join(map(human, totals)) + " |")
     return 0
 
 

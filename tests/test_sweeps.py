@@ -804,6 +804,22 @@ def test_the_adaptive_hint_is_given_only_for_the_interval_it_concerns():
 
 
 @pytest.mark.unit
+def test_sweeps_let_spheres_sleep_with_the_adaptive_interval_only():
+    default = parse_sweep({"base": {}}).runs[0]
+    assert default.sleeping and default.protocol_label() == "adaptive+sleeping"
+    assert not parse_sweep({"base": {"sleeping": False}}).runs[0].sleeping
+    fixed = parse_sweep({"base": {"adaptive_interval": False}}).runs[0]
+    assert not fixed.sleeping and fixed.protocol_label() == "fixed"  # the paper's protocol, whole
+    assert parse_sweep({"base": {"adaptive_interval": False, "sleeping": True}}).runs[0].sleeping  # if asked
+    assert not parse_sweep({"base": {"energy_balance": True}}).runs[0].sleeping  # which refuses it
+    grid = parse_sweep({"base": {}, "grid": {"adaptive_interval": [True, False]}}).runs
+    assert [(r.adaptive_interval, r.sleeping) for r in grid] == [(True, True), (False, False)]
+    with pytest.raises(ConfigError) as fast:
+        parse_sweep({"base": {"sleep_speed": 1e-7}})  # a sleeper faster than the rest test allows
+    assert "sleeping = false" in str(fast.value)
+
+
+@pytest.mark.unit
 def test_max_extractions_that_stop_a_run_before_its_avalanche_charge_no_avalanche():
     from tiltdem.sweeps.estimate import adaptive_quiet_interval, run_particle_steps, stage_particle_steps
 

@@ -121,8 +121,8 @@ class RunConfig(BaseModel):
                                     "(rounded down to a whole multiple of trace_interval) [s]",
                                     json_schema_extra=_in("protocol"))
     sleeping: bool = Field(False, description="let spheres at rest sleep between extractions (not integrated until a "
-                           "force wakes them; engine.sleep; a shortcut not yet measured at every phase boundary, "
-                           "docs/physics.md) [-]",
+                           "force wakes them; engine.sleep; the sweeps' default with the adaptive interval, off for "
+                           "single runs: docs/physics.md) [-]",
                            json_schema_extra=_in("protocol"))
     sleep_speed: float = Field(2e-9, gt=0.0, le=10.0, description="sleeping: a sphere slower than this (spin times R "
                                "too) may fall asleep; with the adaptive interval, so slow that a sleeper's kinetic "

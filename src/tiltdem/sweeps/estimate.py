@@ -14,8 +14,9 @@ extraction with one sphere fewer each time. Three inputs, each measured:
   mean quiet interval per N0, measured in the equivalence studies (``ADAPTIVE_QUIET``), and the
   avalanche's interval up to the cap.
 * **sleeping spheres** (``sleeping = true``): the extraction intervals' wall time is scaled by the
-  measured ratio of sleeping to plain runs per N0 (``SLEEPING_WALL``, side by side in the
-  equivalence study), held beyond the measured sizes (the gain grows with N0, so an upper bound).
+  measured ratio of sleeping to plain runs per N0 (``SLEEPING_WALL``, and ``SLEEPING_WALL_NO_AVALANCHE``
+  below 16 deg, side by side in the equivalence studies), held beyond the measured sizes (the gain
+  grows with N0, so an upper bound).
 * **the number of extractions**, by the predicted regime: none below the paper's lower critical
   angle (16 deg: every sphere, up to ``max_extractions``; such a run's adaptive intervals are the
   measured ``NO_AVALANCHE_INTERVAL``, longer than quiet ones, and migrations empty it a little
@@ -57,14 +58,18 @@ ADAPTIVE_QUIET = {
 DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 
 # Wall time of a run's extractions with sleeping spheres over the same runs without, per N0 (the
-# adaptive interval, the default sleep thresholds). Measured side by side, whole runs, wall per
-# simulated second: 846 spheres at mu = 0.6, 0.61 over 40 seeds (0.54 over the first 20;
-# benchmarks/results/sleeping_boundary_s3b.md, seeds 21-40 run beside other jobs, both variants alike); 90
-# spheres at theta = 16 deg, 1.05 (no gain; sleeping_boundary_s1.md), taken as 1. 372 spheres: its
-# sphere-step ratio (1.97x, sleeping.md) times the wall per integrated sphere-step that the first
-# study measured side by side (1.3x the plain one's; sleeping_first.md): 0.66. Used for every
-# sleeping run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound.
-SLEEPING_WALL = {90: 1.0, 372: 0.66, 846: 0.61}
+# adaptive interval, the default sleep thresholds), measured side by side over whole runs (paired
+# seeds, two workers on two cores, the variants alike):
+# * SLEEPING_WALL, runs that avalanche: 846 spheres at mu = 0.6, 0.61 over 40 seeds (0.54 over the
+#   first 20; benchmarks/results/sleeping_boundary_s3b.md); 372 spheres at theta = 18 deg, 0.70 over
+#   10 seeds (sleeping_boundary_s2_18.md); 90 spheres, no gain (1.05 at 18 deg), taken as 1.
+# * SLEEPING_WALL_NO_AVALANCHE, runs below 16 deg: sleeping saves less on their creeping piles,
+#   0.85 at 372 spheres (theta = 16 deg, 18 of 20 runs without an avalanche; sleeping_boundary_s2_16.md)
+#   and nothing at 90 (16 deg, sleeping_boundary_s1.md).
+# Held beyond the measured sizes (the gain grows with N0, so an upper bound). Used for every sleeping
+# run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound there too.
+SLEEPING_WALL = {90: 1.0, 372: 0.70, 846: 0.61}
+SLEEPING_WALL_NO_AVALANCHE = {90: 1.0, 372: 0.85}
 
 # Runs below the lower critical angle (no avalanche), measured at N0 = 90, theta = 10, 12 and 14 deg,
 # 5 seeds each, adaptive interval with the default criterion (benchmarks/results/no_avalanche_s1.md,
@@ -243,7 +248,7 @@ def run_particle_steps(cfg: RunConfig) -> float:
     if below and n == n0:  # run to its end: migrations empty it a little sooner (measured)
         extraction *= NO_AVALANCHE_EMPTYING
     if cfg.sleeping:  # in plain-step equivalents: what the calibration's rate prices
-        extraction *= interpolate_log_n0(SLEEPING_WALL, n0)
+        extraction *= interpolate_log_n0(SLEEPING_WALL_NO_AVALANCHE if below else SLEEPING_WALL, n0)
     return stage_particle_steps(cfg) + extraction
 
 

@@ -17,9 +17,10 @@ A sweep file is TOML::
     [[points]]                     # and/or explicit points (each merged over [base], times the grid)
     mu = 0.5
 
-Sweeps run the adaptive interval unless the file says otherwise: ``SWEEP_DEFAULTS`` is applied
-under ``[base]``, so ``adaptive_interval = false`` in ``[base]`` (or a grid or point) gives the
-paper's fixed interval (docs/sweeps.md, "Protocol"). A sweep whose ``interval`` is shorter than the
+Sweeps run the adaptive interval with sleeping spheres unless the file says otherwise:
+``SWEEP_DEFAULTS`` is applied under ``[base]``, so ``adaptive_interval = false`` in ``[base]`` (or a
+grid or point) gives the paper's fixed interval, without sleeping, and ``sleeping = false`` the
+adaptive interval alone (docs/sweeps.md, "Protocol"). A sweep whose ``interval`` is shorter than the
 adaptive criterion's ``rest_min_time + rest_window`` must say which it wants.
 
 ``[[grid]]`` (an array of tables) gives a union of several grids. The runs are
@@ -43,8 +44,20 @@ from .keys import run_key
 
 SWEEP_KEYS = {"name", "seeds", "out", "description", "retries"}
 # what a sweep's runs get unless its file says otherwise; the single run's defaults (RunConfig) are
-# the paper's. Why the adaptive interval: docs/performance.md, "The adaptive interval".
-SWEEP_DEFAULTS: dict[str, Any] = {"adaptive_interval": True}
+# the paper's. Why the adaptive interval: docs/performance.md, "The adaptive interval"; why sleeping
+# spheres: docs/physics.md, "Sleeping spheres" (only with the adaptive interval: a sweep that asks
+# for the paper's fixed interval gets the paper's protocol whole; never with the energy balance,
+# which refuses it; ``sweep_defaults``).
+SWEEP_DEFAULTS: dict[str, Any] = {"adaptive_interval": True, "sleeping": True}
+
+
+def sweep_defaults(given: dict[str, Any]) -> dict[str, Any]:
+    """The SWEEP_DEFAULTS a run whose file gives ``given`` gets: sleeping only with the adaptive
+    interval and without the energy balance."""
+    defaults = dict(SWEEP_DEFAULTS)
+    if not given.get("adaptive_interval", defaults["adaptive_interval"]) or given.get("energy_balance", False):
+        defaults.pop("sleeping")
+    return defaults
 
 
 @dataclass
@@ -133,7 +146,7 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
         for combo in combos:
             for seed in seeds:
                 given = {**base, **point, **combo, "seed": seed}
-                values = {**SWEEP_DEFAULTS, **given}
+                values = {**sweep_defaults(given), **given}
                 try:
                     cfg = RunConfig.build(**values)
                 except ConfigError as exc:
@@ -143,6 +156,9 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
                             and exc.parameter in ("interval", "rest_min_time", "rest_window")):
                         why += (" (sweeps use the adaptive interval unless the file says otherwise: set "
                                 "adaptive_interval = false in [base] for the fixed interval)")
+                    elif "sleeping" not in given and values.get("sleeping") and "sleep" in str(exc):
+                        why += (" (sweeps let spheres sleep unless the file says otherwise: set sleeping = false "
+                                "in [base] to integrate every sphere)")
                     raise ConfigError(exc.parameter, f"{why} (in the run {shown or 'base'}, seed {seed})") from None
                 h = run_key(cfg)
                 if h not in seen:
