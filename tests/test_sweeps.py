@@ -817,6 +817,13 @@ def test_sweeps_let_spheres_sleep_with_the_adaptive_interval_only():
     with pytest.raises(ConfigError) as fast:
         parse_sweep({"base": {"sleep_speed": 1e-7}})  # a sleeper faster than the rest test allows
     assert "sleeping = false" in str(fast.value)
+    with pytest.raises(ConfigError) as tight:
+        parse_sweep({"base": {}, "grid": {"rest_speed": [1e-8, 1e-9]}})  # a rest test tighter than sleepers
+    assert tight.value.parameter == "sleep_speed" and "sleeping = false" in str(tight.value)
+    assert parse_sweep({"base": {"sleeping": False}, "grid": {"rest_speed": [1e-8, 1e-9]}}).runs[1].rest_speed == 1e-9
+    with pytest.raises(ConfigError) as other:
+        parse_sweep({"base": {"wake_imbalance": 1e-6}})  # wrong whether or not spheres sleep: no hint
+    assert other.value.parameter == "wake_imbalance" and "sleeping = false" not in str(other.value)
 
 
 @pytest.mark.unit
@@ -827,3 +834,25 @@ def test_max_extractions_that_stop_a_run_before_its_avalanche_charge_no_avalanch
     extractions = run_particle_steps(cfg) - stage_particle_steps(cfg)
     per = adaptive_quiet_interval(cfg) / cfg.dt
     assert extractions == pytest.approx(per * sum(cfg.n0 - k for k in range(1, 5)))
+
+
+@pytest.mark.unit
+def test_phases_warn_when_protocols_mix_and_keep_one_on_request(tmp_path, capsys):
+    """A sweep folder resumed after the sweep defaults changed holds both protocols at one point (the
+    figures share ``cli.sweeps.one_protocol``)."""
+    configs = [RunConfig.build(scale=1, theta=20.0, seed=1, adaptive_interval=True),
+               RunConfig.build(scale=1, theta=20.0, seed=1, adaptive_interval=True, sleeping=True)]
+    with Catalog(tmp_path) as cat:
+        cat.add(configs)
+        for c, regime in zip(configs, ("triggered", "none")):
+            cat.mark_done(run_key(c), {"regime": regime, "n_c": 9 if regime == "triggered" else None}, tmp_path / "x")
+    assert main(["phases", str(tmp_path)]) == 0
+    out = capsys.readouterr()
+    assert "mix protocols (adaptive: 1 runs, adaptive+sleeping: 1 runs)" in out.err
+    table = tmp_path / "phases.csv"
+    assert main(["phases", str(tmp_path), "--protocol", "adaptive+sleeping", "--csv", str(table)]) == 0
+    assert "mix" not in capsys.readouterr().err
+    kept = pd.read_csv(table)
+    assert kept["runs"].tolist() == [1] and kept["regime"].tolist() == ["none"]
+    assert main(["phases", str(tmp_path), "--protocol", "fixed"]) == 2
+    assert "no run has protocol 'fixed' (these catalogs have: adaptive, adaptive+sleeping)" in capsys.readouterr().err

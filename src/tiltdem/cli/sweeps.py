@@ -74,6 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("folders", nargs="+", help="sweep folders (or catalog.sqlite files)")
     p.add_argument("--by", default="theta,W_d,mu", help="columns that define a point (default theta,W_d,mu)")
     p.add_argument("--csv", default=None, help="write the table as CSV here")
+    p.add_argument("--protocol", default=None, help=PROTOCOL_HELP)
     p.set_defaults(handler=cmd_phases)
 
     helps = {"fig2": "Figure 2: r_m vs theta, phase diagrams theta-W/d and theta-mu",
@@ -89,6 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         f.add_argument("--out", default=None,
                        help=f"PNG to write (default FOLDER/figures/{name}.png, FOLDER the first sweep folder)")
         f.add_argument("--pdf", action="store_true", help="also write a PDF beside the PNG (default: PNG only)")
+        f.add_argument("--protocol", default=None, help=PROTOCOL_HELP)
         if name == "fig2":
             f.add_argument("--panels", default=None,
                            help="which panels, e.g. 'b' or 'ab' (default: those the catalog has runs for: a and b "
@@ -96,6 +98,34 @@ def register(sub: argparse._SubParsersAction) -> None:
             f.add_argument("--mu", type=float, default=0.7, help="mu of panels a and b (default 0.7)")
             f.add_argument("--width", type=float, default=24.0, help="W/d of panel c (default 24)")
         f.set_defaults(handler=cmd_figure, figure=name)
+
+
+PROTOCOL_HELP = ("only the runs of this protocol (the catalog's `protocol` column: fixed, adaptive, adaptive+sleeping, "
+                 "...); default: every run, with a warning when the done runs mix protocols")
+
+
+def one_protocol(df, wanted: str | None):
+    """The runs of protocol ``wanted`` (``catalog.protocol_names``), or all of them when None, with a
+    warning on stderr if the done ones mix protocols (e.g. a sweep folder resumed after the sweep
+    defaults changed, whose points would pool both)."""
+    from ..sweeps.catalog import protocol_names
+
+    names = protocol_names(df) if not df.empty else None
+    if names is None:
+        if wanted is not None:
+            raise ConfigError("protocol", "these catalogs record no protocol (no adaptive_interval column)")
+        return df
+    if wanted is not None:
+        if not (names == wanted).any():
+            known = ", ".join(sorted(set(names))) or "none"
+            raise ConfigError("protocol", f"no run has protocol {wanted!r} (these catalogs have: {known})")
+        return df[names == wanted]
+    counts = names[df["status"] == "done"].value_counts()
+    if len(counts) > 1:
+        mix = ", ".join(f"{k}: {v} runs" for k, v in sorted(counts.items()))
+        print(f"warning: the done runs mix protocols ({mix}); each point pools them. --protocol NAME keeps one",
+              file=sys.stderr)
+    return df
 
 
 def figure_out(folders, name: str) -> Path:
@@ -201,7 +231,7 @@ def cmd_phases(args: argparse.Namespace) -> int:
     from ..sweeps.phases import phase_table
 
     try:
-        df = _frames(args.folders)
+        df = one_protocol(_frames(args.folders), args.protocol)
         by = tuple(c.strip() for c in args.by.split(",") if c.strip())
         bad = [c for c in by if c not in df.columns]
         if bad or not by:
@@ -221,7 +251,7 @@ def cmd_figure(args: argparse.Namespace) -> int:
     from ..sweeps import figures
 
     try:
-        df = _frames(args.folders)
+        df = one_protocol(_frames(args.folders), args.protocol)
     except ConfigError as exc:
         return fail(str(exc))
     out = Path(args.out) if args.out else figure_out(args.folders, args.figure)

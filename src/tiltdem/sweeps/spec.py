@@ -56,7 +56,7 @@ def sweep_defaults(given: dict[str, Any]) -> dict[str, Any]:
     interval and without the energy balance."""
     defaults = dict(SWEEP_DEFAULTS)
     if not given.get("adaptive_interval", defaults["adaptive_interval"]) or given.get("energy_balance", False):
-        defaults.pop("sleeping")
+        defaults.pop("sleeping", None)
     return defaults
 
 
@@ -156,7 +156,8 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
                             and exc.parameter in ("interval", "rest_min_time", "rest_window")):
                         why += (" (sweeps use the adaptive interval unless the file says otherwise: set "
                                 "adaptive_interval = false in [base] for the fixed interval)")
-                    elif "sleeping" not in given and values.get("sleeping") and "sleep" in str(exc):
+                    elif "sleeping" not in given and values.get("sleeping") and exc.parameter == "sleep_speed":
+                        # a sleeper faster than the rest test allows (a tighter rest_speed, say)
                         why += (" (sweeps let spheres sleep unless the file says otherwise: set sleeping = false "
                                 "in [base] to integrate every sphere)")
                     raise ConfigError(exc.parameter, f"{why} (in the run {shown or 'base'}, seed {seed})") from None

@@ -181,6 +181,11 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         n_failed_before = sum(1 for h in wanted if status[h]["status"] == "failed")
         log(f"sweep {sweep.name}: {len(wanted)} runs, {report.skipped} done, {n_failed_before} failed, "
             f"{len(todo)} to run -> {folder}")
+        others = sum(1 for h in catalog.hashes(status="done") if h not in wanted)
+        if others:
+            log(f"catalog: {others} done run(s) this sweep file does not ask for (another file's, or made under "
+                "older sweep defaults); the figures and phases of this folder draw them too unless --protocol "
+                "keeps one protocol")
         if not todo:
             report.counts = catalog.counts()
             report.elapsed = time.perf_counter() - t0
