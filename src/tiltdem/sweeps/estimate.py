@@ -63,14 +63,15 @@ DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 # after a few extractions and then simulate different lengths):
 # * SLEEPING_WALL, runs that avalanche: 846 spheres at mu = 0.6, 0.61 over 40 seeds (0.54 over the
 #   first 20; benchmarks/results/sleeping_boundary_s3b.md, seeds 21-40 run beside other jobs); 372
-#   spheres at theta = 18 deg, 0.71 over 10 seeds (sleeping_boundary_s2_18.md); 90 spheres, no gain
+#   spheres at theta = 18 deg, 0.71 over 10 seeds (sleeping_boundary_s2_18.md); 1512 spheres at
+#   theta = 20 deg, 0.59 over 9 seeds (sleeping_s4.md, partly beside a CI run); 90 spheres, no gain
 #   (whole-run wall 1.05 at 16 deg, 0.95 at 18 deg), taken as 1. Used at 16 deg and above.
 # * SLEEPING_WALL_NO_AVALANCHE, runs below 16 deg: sleeping saves less on their creeping piles.
 #   Measured at 16 deg, where most piles do not avalanche: 0.82 at 372 spheres (18 of 20 runs
 #   without an avalanche; sleeping_boundary_s2_16.md), nothing at 90 (sleeping_boundary_s1.md).
 # Held beyond the measured sizes (the gain grows with N0, so an upper bound). Used for every sleeping
 # run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound there too.
-SLEEPING_WALL = {90: 1.0, 372: 0.71, 846: 0.61}
+SLEEPING_WALL = {90: 1.0, 372: 0.71, 846: 0.61, 1512: 0.59}
 SLEEPING_WALL_NO_AVALANCHE = {90: 1.0, 372: 0.82}
 
 # Runs below the lower critical angle (no avalanche), measured at N0 = 90, theta = 10, 12 and 14 deg,
