@@ -116,22 +116,25 @@ def pair_state_and_load(k, pair_shear, pair_normal, pair_fn, pair_ft, nx, ny, nz
 
 
 @njit(inline="always", **KERNEL)
+def add_load(s, force, torque, fx, fy, fz, a, cx, cy, cz):
+    """Add a pair's share to sphere s: the force (fx, fy, fz) [N] and the torque a (cx, cy, cz)
+    [N m], lever arm a [m] times n x F. Sphere i of a pair takes -F and -a1: x + (-f) and
+    x + (-a1) c are the bits of x - f and x - a1 c, fused or not."""
+    force[s, 0] += fx
+    force[s, 1] += fy
+    force[s, 2] += fz
+    torque[s, 0] += a * cx
+    torque[s, 1] += a * cy
+    torque[s, 2] += a * cz
+
+
+@njit(inline="always", **KERNEL)
 def store_pair(k, i, j, pairs, force, torque, nx, ny, nz, a1, a2, fn, fsx, fsy, fsz, ftx, fty, ftz):
     """Pair k's new state into ``pairs`` and its force and torques added to spheres i and j."""
     fx, fy, fz, cx, cy, cz = pair_state_and_load(k, pairs.shear, pairs.normal, pairs.fn, pairs.ft, nx, ny, nz, fn,
                                                  fsx, fsy, fsz, ftx, fty, ftz)
-    force[j, 0] += fx
-    force[j, 1] += fy
-    force[j, 2] += fz
-    force[i, 0] -= fx
-    force[i, 1] -= fy
-    force[i, 2] -= fz
-    torque[i, 0] -= a1 * cx
-    torque[i, 1] -= a1 * cy
-    torque[i, 2] -= a1 * cz
-    torque[j, 0] += a2 * cx
-    torque[j, 1] += a2 * cy
-    torque[j, 2] += a2 * cz
+    add_load(j, force, torque, fx, fy, fz, a2, cx, cy, cz)
+    add_load(i, force, torque, -fx, -fy, -fz, -a1, cx, cy, cz)
 
 
 @njit(inline="always", **KERNEL)

@@ -43,6 +43,7 @@ from .forces import (
     KN,
     KT,
     MU,
+    add_load,
     erase_pair,
     floor_law,
     law_of_pair,
@@ -152,35 +153,25 @@ def scatter_pair(k, i, j, own_i, own_j, si, sj, pair_shear, pair_normal, pair_fn
                                                  fsy, fsz, ftx, fty, ftz)
     # the force on j is F, on i -F; the torques: T_i = -a1 (n x F), T_j = a2 (n x F)
     if own_j:
-        force[j, 0] += fx
-        force[j, 1] += fy
-        force[j, 2] += fz
-        torque[j, 0] += a2 * cx
-        torque[j, 1] += a2 * cy
-        torque[j, 2] += a2 * cz
+        add_load(j, force, torque, fx, fy, fz, a2, cx, cy, cz)
     else:
-        contrib[sj, S_F] = fx
-        contrib[sj, S_F + 1] = fy
-        contrib[sj, S_F + 2] = fz
-        contrib[sj, S_A] = a2
-        contrib[sj, S_C] = cx
-        contrib[sj, S_C + 1] = cy
-        contrib[sj, S_C + 2] = cz
+        put_slot(sj, contrib, fx, fy, fz, a2, cx, cy, cz)
     if own_i:
-        force[i, 0] -= fx
-        force[i, 1] -= fy
-        force[i, 2] -= fz
-        torque[i, 0] -= a1 * cx
-        torque[i, 1] -= a1 * cy
-        torque[i, 2] -= a1 * cz
+        add_load(i, force, torque, -fx, -fy, -fz, -a1, cx, cy, cz)
     else:
-        contrib[si, S_F] = -fx
-        contrib[si, S_F + 1] = -fy
-        contrib[si, S_F + 2] = -fz
-        contrib[si, S_A] = -a1
-        contrib[si, S_C] = cx
-        contrib[si, S_C + 1] = cy
-        contrib[si, S_C + 2] = cz
+        put_slot(si, contrib, -fx, -fy, -fz, -a1, cx, cy, cz)
+
+
+@njit(inline="always", **KERNEL)
+def put_slot(slot, contrib, fx, fy, fz, a, cx, cy, cz):
+    """A border sphere's share of a pair into its slot: force (3), lever arm a and n x F (3)."""
+    contrib[slot, S_F] = fx
+    contrib[slot, S_F + 1] = fy
+    contrib[slot, S_F + 2] = fz
+    contrib[slot, S_A] = a
+    contrib[slot, S_C] = cx
+    contrib[slot, S_C + 1] = cy
+    contrib[slot, S_C + 2] = cz
 
 
 @njit(inline="always", **KERNEL)
