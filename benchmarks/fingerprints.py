@@ -32,7 +32,8 @@ import numpy as np
 # summary fields that are not results: timings, versions, and the config's echo and identity (whose
 # layout a refactoring may change; the run files hold the results)
 VOLATILE = {"wall_time", "compile_time", "version", "checkpoint_time", "engine", "config", "config_hash",
-            "initial_state"}  # initial_state: whether the stages were shared (a shortcut recorded, not a result)
+            "initial_state", "backend"}  # initial_state: whether the stages were shared (a shortcut recorded, not a
+# result); backend: what stepped the run (cpu, gpu), recorded, not a result
 
 
 def _digest(arrays) -> str:

@@ -65,6 +65,7 @@ def test_the_kernel_sources_of_tiltdem():
             "measure/contacts.py", "numerics.py"} <= names
     assert not names & {"cli/run.py", "engine/scene.py", "figures/runs.py", "storage/output.py", "protocol/experiment.py",
                          "protocol/stages.py", "protocol/observers/states.py"}
+    assert not any(n.startswith("ensemble/") for n in names)  # the GPU kernels have their own fingerprint
 
 
 def test_prepare_kernels_checks_the_caches_once_and_sets_the_threading_priority(monkeypatch):

@@ -34,12 +34,19 @@ from numba import njit
 KERNEL = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
+# folders of the package whose kernels run on a device, not in this engine's CPU build: they have a
+# fingerprint of their own (tiltdem.ensemble.kernel.device_fingerprint), so editing them changes
+# neither the engine fingerprint nor the CPU kernels' caches
+DEVICE_PACKAGES = ("ensemble",)
+
+
 def kernel_sources(package: Path) -> list[Path]:
     """The package's files that define Numba kernels (they mention ``njit`` or
     ``serial_and_threaded``) and every package file they import, directly or not (a kernel reads
     the globals of the modules it imports, e.g. index constants, and Numba freezes them into the
-    compiled code). Found by reading the sources: no import runs."""
-    files = {p.resolve() for p in package.rglob("*.py") if "__pycache__" not in p.parts}
+    compiled code), but those of ``DEVICE_PACKAGES``. Found by reading the sources: no import runs."""
+    files = {p.resolve() for p in package.rglob("*.py")
+             if "__pycache__" not in p.parts and p.relative_to(package).parts[0] not in DEVICE_PACKAGES}
     todo = [p for p in files if ("njit" in (text := p.read_text())) or "serial_and_threaded" in text]
     found: set[Path] = set()
     while todo:

@@ -101,6 +101,10 @@ class Scene:
             track_energy=bool(energy_balance), trace_every=0, sleeping=False, sleep_speed=0.0, sleep_steps=0,
             sleep_imbalance=0.0, wake_imbalance=0.0)
         self._sleep_time = 0.0  # [s] (set_sleeping)
+        # what advances the state: None, the compiled CPU loop (engine.loop.run_steps); else a callable
+        # stepper(scene, n_steps) -> (steps done, why, detail) with run_steps's meaning, which must do
+        # all n_steps unless it stops for UNSTABLE or PAIRS_FULL (tiltdem.ensemble steps on a GPU)
+        self.stepper: Callable[["Scene", int], tuple[int, int, int]] | None = None
         self.counts = S.new_counts()
         self.counts.rebuild[0] = 1
         self.spheres = S.new_spheres(0)
@@ -371,6 +375,13 @@ class Scene:
     def _run_compiled(self, n_steps: int) -> tuple[int, int, int]:
         if self.tracks_energy and not self._energy_started:
             self._start_energy()
+        if self.stepper is not None:
+            done, why, detail = self.stepper(self, n_steps)
+            return int(done), int(why), int(detail)
+        return self.run_steps_cpu(n_steps)
+
+    def run_steps_cpu(self, n_steps: int) -> tuple[int, int, int]:
+        """``n_steps`` steps of the compiled CPU loop (``engine.loop.run_steps``): (done, why, detail)."""
         n_chunks = 1
         if self.params.threaded:
             import numba

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+import threading
 import time as wallclock
 import warnings
 from dataclasses import dataclass, field
@@ -61,12 +62,39 @@ class Clock:
         return self.compile_before + self.compile
 
 
+# the run of the calling thread, for warnings raised in runs that run in threads (Experiment._warnings_logged)
+_THIS_THREADS_RUN = threading.local()
+_ROUTER_LOCK = threading.Lock()
+
+
+def _route_warnings_by_thread() -> None:
+    """Install, once, a ``warnings.showwarning`` that logs a warning into the run of the thread that
+    raised it (if any), then shows it as the handler it replaced would."""
+    with _ROUTER_LOCK:
+        if getattr(warnings.showwarning, "routes_by_thread", False):
+            return
+        shown = warnings.showwarning
+
+        def router(message, category, filename, lineno, file=None, line=None) -> None:
+            log = getattr(_THIS_THREADS_RUN, "log", None)
+            if log is not None:
+                log(f"warning: {category.__name__}: {message}")
+            shown(message, category, filename, lineno, file, line)
+
+        router.routes_by_thread = True
+        warnings.showwarning = router
+
+
 class Experiment:
     """One run of the extraction protocol for a ``RunConfig``, recorded by its observers."""
 
-    def __init__(self, config: RunConfig, initial_state: InitialStates | None = None):
+    def __init__(self, config: RunConfig, initial_state: InitialStates | None = None, stepper=None,
+                 backend: str = "cpu"):
         self.cfg = config
         self.scene, fence = build_scene(config)
+        self.scene.stepper = stepper  # None: the CPU loop; else what steps the scene (Scene.stepper)
+        self.backend = backend  # what stepped it, for the summary: "cpu", or "gpu" (tiltdem.ensemble)
+        self.backend_before: str | None = None  # a resumed run's: what stepped it before the checkpoint
         observers = standard_observers(config)
         if initial_state is not None:  # stores the stages if this run computes them; before the checkpoints
             at = next(k for k, o in enumerate(observers) if isinstance(o, Checkpoints))
@@ -110,6 +138,13 @@ class Experiment:
         if self.resumed is None or self.from_store is not None:
             return 0
         return int(self.resumed.get("resumes", 0)) + 1
+
+    @property
+    def backend_record(self) -> str:
+        """What stepped this run: its backend, or "cpu+gpu" (before+now) for a run resumed on another."""
+        if self.backend_before in (None, self.backend):
+            return self.backend
+        return f"{self.backend_before}+{self.backend}"
 
     def observe(self, observer: Observer) -> Observer:
         """Add an observer (told after those already there); it takes its part of a resumed run's checkpoint."""
@@ -193,7 +228,18 @@ class Experiment:
 
     @contextlib.contextmanager
     def _warnings_logged(self) -> Iterator[None]:
-        """Python warnings during the run go into run.log, then are shown as usual."""
+        """Python warnings during the run go into run.log, then are shown as usual. In a thread other
+        than the main one (the runs of a GPU ensemble, ``tiltdem.ensemble``), where ``catch_warnings``
+        would swap the process's handler under the other runs, a process-wide handler installed once
+        logs each warning into the run of the thread that raised it."""
+        if threading.current_thread() is not threading.main_thread():
+            _route_warnings_by_thread()
+            _THIS_THREADS_RUN.log = self.log
+            try:
+                yield
+            finally:
+                _THIS_THREADS_RUN.log = None
+            return
         shown = warnings.showwarning
 
         def show(message, category, filename, lineno, file=None, line=None) -> None:
@@ -213,6 +259,11 @@ class Experiment:
         times = {"wall_time": self.clock.wall(), "compile_time": self.clock.compile_total(), "resumes": self.resumes}
         summary = summarize(self.protocol, status, error, times)
         summary["initial_state"] = self.initial_state  # None: this run computed its stages
+        summary["backend"] = self.backend_record
+        if "gpu" in summary["backend"]:
+            from ..ensemble.kernel import device_fingerprint
+
+            summary["engine_gpu"] = device_fingerprint()
         for o in self.observers:
             summary.update(o.summary_fields())
         if self.files is not None:
@@ -227,7 +278,7 @@ class Experiment:
         state, the times so far, and every observer's part."""
         meta = {**checkpoint_identity(self.cfg), "n": n, "step": self.scene.step, **self.protocol.state(),
                 "wall_time": self.clock.wall(), "resumes": self.resumes, "compile_time": self.clock.compile_total(),
-                "initial_state": self.initial_state}
+                "initial_state": self.initial_state, "backend": self.backend_record}
         for o in self.observers:
             meta.update(o.checkpoint())
         return meta
@@ -258,6 +309,7 @@ class Experiment:
         exp.clock.compile_before = float(meta.get("compile_time", 0.0))
         exp.resumed = {**meta, "recent": recent, "frames": frames}
         exp.initial_state = meta.get("initial_state")
+        exp.backend_before = meta.get("backend", "cpu")
         for o in exp.observers:
             o.restore(exp.resumed)
         return exp
