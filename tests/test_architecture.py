@@ -31,8 +31,9 @@ LAYERS: list[tuple[str, ...]] = [
     ("tiltdem.contact", "tiltdem.geometry"),
     # 2: the DEM engine (Scene and its kernels), and the package's public API
     ("tiltdem.engine", "tiltdem"),
-    # 3: measurements on a scene: z_i, E_i, the migration ratio and the regime
-    ("tiltdem.measure",),
+    # 3: measurements on a scene: z_i, E_i, the migration ratio and the regime; the GPU ensemble's
+    #    step (scenes of the engine stepped together on a device)
+    ("tiltdem.measure", "tiltdem.ensemble"),
     # 4: the run file, checkpoints, the run log, the ParaView export (given a Run, never importing analysis)
     ("tiltdem.storage",),
     # 5: the run parameters (RunConfig): built from the contact law and the lattice, used by what runs
