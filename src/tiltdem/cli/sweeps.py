@@ -1,6 +1,7 @@
 """Commands on sweeps: run one, query its catalog, classify phases, draw Figures 2, 6, 7, 8, 9.
 
     tiltdem sweep sweeps/fig2b.toml [--workers 2] [--scheduler tcp://host:8786] [--out FOLDER]
+    tiltdem sweep sweeps/fig6.toml --backend gpu [--replicas 256]   # ensembles on an NVIDIA GPU
     tiltdem catalog runs/fig2b [--status done] [--csv FILE]
     tiltdem calibrate [--scales 1 2 3 4 5]               # this machine's rates, for --dry-run estimates
     tiltdem phases runs/fig2b [--csv FILE]
@@ -19,6 +20,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..sweeps.spec import BACKENDS
 from ..sweeps.sweep import ORDERS
 from .errors import fail
 
@@ -49,6 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--order", choices=ORDERS, default="cheap",
                    help="cheap: smallest estimated cost first (default; most results soonest), "
                         "long: largest first (shortest total on many workers), file: the file's order")
+    s.add_argument("--backend", choices=BACKENDS, default="cpu",
+                   help="cpu: Dask workers (default); gpu: ensembles of runs of one N0 stepped together on an "
+                        "NVIDIA GPU (pip install \".[gpu]\"; the adaptive interval without sleeping spheres)")
+    s.add_argument("--replicas", type=_positive_int("replicas"), default=None,
+                   help="gpu: runs stepped together (default 256)")
     s.add_argument("--dry-run", action="store_true", help="validate and list the runs; run nothing")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(handler=cmd_sweep)
@@ -149,7 +156,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from ..sweeps.sweep import run_sweep
 
     try:
-        sweep = load_sweep(args.sweep, out=args.out)
+        sweep = load_sweep(args.sweep, out=args.out, backend=args.backend)
     except ConfigError as exc:
         return fail(str(exc))
     if args.dry_run:
@@ -161,6 +168,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"estimated {human(sweep_seconds(sweep.runs, cal))} on one core")
         print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''}; each run's time below "
               "counts its stages, the total counts them once per point)")
+        if args.backend == "gpu":
+            print("  (--backend gpu: the GPU has no measured rate yet, so these are one CPU core's times; "
+                  "benchmarks/bench_gpu.py measures it)")
         for cfg in sweep.runs:
             d = cfg.model_dump()
             protocol = cfg.protocol_label()
@@ -169,7 +179,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
-                           progress=not args.quiet, order=args.order)
+                           progress=not args.quiet, order=args.order, backend=args.backend, replicas=args.replicas)
     except ConfigError as exc:
         return fail(str(exc))
     except KeyboardInterrupt:

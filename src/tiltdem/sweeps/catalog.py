@@ -44,7 +44,7 @@ RESULT_COLUMNS = {"N0": "INTEGER", "z0": "REAL", "z_settle": "REAL", "N_out0": "
                   "n_s": "INTEGER", "z_c": "REAL", "r_m": "REAL", "n_at_r_m": "INTEGER", "N_out_at_r_m": "INTEGER",
                   "regime": "TEXT", "stopped_by": "TEXT", "n_extractions": "INTEGER", "steps": "INTEGER",
                   "sim_time": "REAL", "wall_time": "REAL", "compile_time": "REAL", "version": "TEXT",
-                  "engine": "TEXT", "initial_state": "TEXT", "resumes": "INTEGER"}
+                  "engine": "TEXT", "initial_state": "TEXT", "resumes": "INTEGER", "backend": "TEXT"}
 BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "config_hash": "TEXT", "status": "TEXT NOT NULL",
                "attempts": "INTEGER NOT NULL DEFAULT 0", "error": "TEXT", "folder": "TEXT", "worker": "TEXT",
                "submitted": "REAL", "started": "REAL", "finished": "REAL", "estimate": "REAL"}

@@ -77,15 +77,18 @@ def read_completed(folder: Path, key: str | None = None) -> dict[str, Any] | Non
     return summary
 
 
-def execute_run(config_json: str, runs_dir: str, key: str) -> dict[str, Any]:
+def execute_run(config_json: str, runs_dir: str, key: str, stepper=None, backend: str = "cpu") -> dict[str, Any]:
     """Run one config into ``runs_dir/<key>`` atomically, continuing an interrupted attempt's partial
     folder if one can be (module docstring); return its summary, where it ran, and ``resumed_from``
     (the partial folder continued, or None) and ``notes`` (partials passed over, and why).
+    ``stepper``, ``backend``: what steps its scene (``Scene.stepper``; None: the CPU loop) and its name
+    for the summary (``tiltdem.ensemble`` gives both for the GPU).
 
     Raises whatever the run raises (the client records it as a failure)."""
     from ..config import RunConfig
 
-    _one_thread()
+    if stepper is None:
+        _one_thread()
     started = time.time()
     cfg = RunConfig.model_validate_json(config_json)
     if run_key(cfg) != key:
@@ -95,7 +98,7 @@ def execute_run(config_json: str, runs_dir: str, key: str) -> dict[str, Any]:
     summary = read_completed(final, key)
     resumed_from, notes = None, []
     if summary is None:
-        summary, resumed_from, notes = run_attempt(cfg, runs, key)
+        summary, resumed_from, notes = run_attempt(cfg, runs, key, stepper, backend)
     return {"summary": summary, "folder": str(final), "worker": f"{socket.gethostname()}:{os.getpid()}",
             "started": started, "finished": time.time(), "resumed_from": resumed_from, "notes": notes}
 
@@ -225,16 +228,18 @@ def adopt_completed(runs: Path, key: str) -> dict[str, Any] | None:
     return None
 
 
-def run_attempt(cfg, runs: Path, key: str) -> tuple[dict[str, Any], str | None, list[str]]:
+def run_attempt(cfg, runs: Path, key: str, stepper=None, backend: str = "cpu") -> tuple[dict[str, Any], str | None,
+                                                                                       list[str]]:
     """One attempt at the run ``key``: in a partial folder of a fresh token (an earlier attempt's,
-    continued, or a new one), renamed to ``runs/<key>`` once completed. Returns (its summary,
-    resumed_from, notes)."""
+    continued, or a new one), renamed to ``runs/<key>`` once completed; its scene stepped by
+    ``stepper`` (``execute_run``). Returns (its summary, resumed_from, notes)."""
     final = runs / key
     adopted = adopt_completed(runs, key)
     if adopted is not None:
         return adopted, None, ["a completed attempt that was not renamed: kept"]
     partial = runs / f"{key}{PARTIAL}{uuid.uuid4().hex[:8]}"
     lock, exp, resumed_from, notes = start_attempt(cfg, runs, key, partial)
+    exp.scene.stepper, exp.backend = stepper, backend
     try:
         summary = exp.run(partial).summary
         if summary.get("status") != "completed":  # pragma: no cover - Experiment.run raises instead

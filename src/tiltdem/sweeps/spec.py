@@ -51,13 +51,30 @@ SWEEP_KEYS = {"name", "seeds", "out", "description", "retries"}
 SWEEP_DEFAULTS: dict[str, Any] = {"adaptive_interval": True, "sleeping": True}
 
 
-def sweep_defaults(given: dict[str, Any]) -> dict[str, Any]:
+BACKENDS = ("cpu", "gpu")
+
+
+def sweep_defaults(given: dict[str, Any], backend: str = "cpu") -> dict[str, Any]:
     """The SWEEP_DEFAULTS a run whose file gives ``given`` gets: sleeping only with the adaptive
-    interval and without the energy balance."""
+    interval and without the energy balance, and never on the GPU backend (``tiltdem.ensemble``
+    steps every sphere: its sweeps run the adaptive interval alone)."""
     defaults = dict(SWEEP_DEFAULTS)
-    if not given.get("adaptive_interval", defaults["adaptive_interval"]) or given.get("energy_balance", False):
+    if (backend == "gpu" or not given.get("adaptive_interval", defaults["adaptive_interval"])
+            or given.get("energy_balance", False)):
         defaults.pop("sleeping", None)
     return defaults
+
+
+def check_backend(given: dict[str, Any], backend: str) -> None:
+    """Refuse what the GPU backend does not do: sleeping spheres and the energy balance (their steps
+    would all run on the CPU)."""
+    if backend not in BACKENDS:
+        raise ConfigError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "gpu":
+        for name in ("sleeping", "energy_balance"):
+            if given.get(name):
+                raise ConfigError(name, f"the GPU backend does not do it (its steps would all run on the CPU): "
+                                        f"remove {name} = true from the sweep file, or use --backend cpu")
 
 
 @dataclass
@@ -106,8 +123,9 @@ def _check_fields(where: str, table: dict[str, Any]) -> None:
             raise ConfigError(key, f"unknown run parameter in [{where}]")
 
 
-def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out: str | Path | None = None) -> Sweep:
-    """Validate a sweep given as a dict (the parsed TOML)."""
+def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out: str | Path | None = None,
+                backend: str = "cpu") -> Sweep:
+    """Validate a sweep given as a dict (the parsed TOML), for the ``backend`` that will run it."""
     unknown = set(data) - {"sweep", "base", "grid", "points"}
     if unknown:
         raise ConfigError(sorted(unknown)[0], "unknown table in the sweep file (use [sweep], [base], [grid], [[points]])")
@@ -146,7 +164,8 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
         for combo in combos:
             for seed in seeds:
                 given = {**base, **point, **combo, "seed": seed}
-                values = {**sweep_defaults(given), **given}
+                check_backend(given, backend)
+                values = {**sweep_defaults(given, backend), **given}
                 try:
                     cfg = RunConfig.build(**values)
                 except ConfigError as exc:
@@ -174,8 +193,9 @@ def parse_sweep(data: dict[str, Any], name: str = "sweep", source: str = "", out
                  varied=varied, source=source)
 
 
-def load_sweep(path: str | Path, out: str | Path | None = None) -> Sweep:
-    """Read and validate a sweep file; ``out`` overrides its folder."""
+def load_sweep(path: str | Path, out: str | Path | None = None, backend: str = "cpu") -> Sweep:
+    """Read and validate a sweep file for ``backend`` (its defaults: ``sweep_defaults``); ``out``
+    overrides its folder."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -187,4 +207,4 @@ def load_sweep(path: str | Path, out: str | Path | None = None) -> Sweep:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("sweep", f"{path} is not valid TOML: {exc}") from None
-    return parse_sweep(data, name=path.stem, source=text, out=out)
+    return parse_sweep(data, name=path.stem, source=text, out=out, backend=backend)

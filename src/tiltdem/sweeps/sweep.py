@@ -7,6 +7,8 @@ scheduler (a SLURM cluster through dask-jobqueue, docs/sweeps.md), or to a given
 The catalog is written by this process only. A failed run is retried ``sweep.retries`` times (once
 by default) and then recorded as failed; the sweep carries on. Ctrl-C cancels what is queued,
 puts the running runs back to pending and closes the cluster; finished runs are kept.
+``backend="gpu"`` runs them as ensembles on the GPU instead (``sweeps.gpu``), into the same
+catalog and run folders.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from ..storage.output import deferred_interrupt
 from .catalog import Catalog
 from .keys import run_key
 from .runner import INITIAL_STATES, PARTIAL, clear_partials, execute_run
-from .spec import Sweep, load_sweep
+from .spec import BACKENDS, Sweep, load_sweep
 
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
@@ -141,8 +143,11 @@ def _error_text(exc: BaseException) -> str:
 def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers: int | None = None,
               scheduler: str | None = None, client=None, retry_failed: bool = False, progress: bool = True,
               log: Callable[[str], None] | None = None, task: Callable[..., dict[str, Any]] | None = None,
-              order: str = "cheap") -> SweepReport:
+              order: str = "cheap", backend: str = "cpu", replicas: int | None = None) -> SweepReport:
     """Run (or resume) a sweep; return a SweepReport. See the module docstring.
+
+    ``backend``: ``cpu`` runs on Dask, ``gpu`` as ensembles of ``replicas`` runs on the GPU
+    (``sweeps.gpu``; load the sweep with ``load_sweep(..., backend="gpu")`` for its defaults).
 
     ``order``: ``cheap`` runs the runs of smallest estimated cost first (the most results soonest,
     and the most to show if the sweep is stopped), ``long`` the largest first (the shortest total
@@ -157,6 +162,15 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         raise ConfigError("workers", f"must be >= 1, got {workers}")
     if order not in ORDERS:
         raise ConfigError("order", f"must be one of {', '.join(ORDERS)}, got {order!r}")
+    if backend not in BACKENDS:
+        raise ConfigError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if replicas is not None and replicas < 1:
+        raise ConfigError("replicas", f"must be >= 1, got {replicas}")
+    if backend == "gpu":
+        from .gpu import check_runs, require_gpu
+
+        require_gpu()  # before anything is written
+        check_runs(sweep.runs)
     log = log or (lambda msg: print(msg, file=sys.stderr))
     folder = Path(sweep.out)
     try:
@@ -190,8 +204,14 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
             report.counts = catalog.counts()
             report.elapsed = time.perf_counter() - t0
             return report
-        _execute(sweep, wanted, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report, workers,
-                 scheduler, client, progress, log, task or execute_run)
+        if backend == "gpu":
+            from .gpu import execute_on_gpu
+
+            execute_on_gpu(sweep, wanted, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report,
+                           progress, log, replicas)
+        else:
+            _execute(sweep, wanted, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report,
+                     workers, scheduler, client, progress, log, task or execute_run)
         report.counts = catalog.counts()
         report.times = _times(catalog, todo)
         report.elapsed = time.perf_counter() - t0
