@@ -68,11 +68,13 @@ DEFAULT_CRITERION = (1e-8, 0.15, 0.1)
 #   (whole-run wall 1.05 at 16 deg, 0.95 at 18 deg), taken as 1. Used at 16 deg and above.
 # * SLEEPING_WALL_NO_AVALANCHE, runs below 16 deg: sleeping saves less on their creeping piles.
 #   Measured at 16 deg, where most piles do not avalanche: 0.82 at 372 spheres (18 of 20 runs
-#   without an avalanche; sleeping_boundary_s2_16.md), nothing at 90 (sleeping_boundary_s1.md).
+#   without an avalanche; sleeping_boundary_s2_16.md), nothing at 90 (sleeping_boundary_s1.md);
+#   at 846 spheres, theta = 12 deg, the first 250 extractions of 2 seeds: 0.74 (0.70 and 0.77;
+#   no_avalanche_sleeping_s3.md, 2026-12-21, beside other jobs; their intervals 1.9 s on average).
 # Held beyond the measured sizes (the gain grows with N0, so an upper bound). Used for every sleeping
 # run, fixed interval too, where the pile sleeps through most of the 3 s: an upper bound there too.
 SLEEPING_WALL = {90: 1.0, 372: 0.71, 846: 0.61, 1512: 0.59}
-SLEEPING_WALL_NO_AVALANCHE = {90: 1.0, 372: 0.82}
+SLEEPING_WALL_NO_AVALANCHE = {90: 1.0, 372: 0.82, 846: 0.74}
 
 # Runs below the lower critical angle (no avalanche), measured at N0 = 90, theta = 10, 12 and 14 deg,
 # 5 seeds each, adaptive interval with the default criterion (benchmarks/results/no_avalanche_s1.md,
