@@ -2,6 +2,7 @@
 
     python benchmarks/bench_gpu.py [--out results.json]          # on a machine with an NVIDIA GPU
     NUMBA_ENABLE_CUDASIM=1 python benchmarks/bench_gpu.py --quick # the script itself, in the simulator
+    python benchmarks/bench_gpu.py --host-only                    # no GPU: what a launch costs the host
 
 GPU time is scarce, so this is one short script that prints everything as it goes (flushed: a run
 cut short keeps what it printed) and writes it all to ``--out`` (JSON) at the end:
@@ -139,6 +140,27 @@ def gpu_rates(cfg, scene, r: int, target: float, threads: int, fewest: int = 20)
             "pack_s": pack_s, "upload_s": upload_s, "kernel_s": kernel_s, "round_s": round_s}
 
 
+def host_costs(cfg, scene, r: int) -> dict:
+    """What a launch costs the host for ``r`` replicas of ``scene``, without a GPU: preparing the
+    lists, packing (twice: the first touches fresh memory) and unpacking [s], and the bytes packed."""
+    from tiltdem.ensemble import batch as B
+
+    scenes = copies(cfg, scene, r)
+    t0 = time.perf_counter()
+    for sc in scenes:
+        B.prepare(sc)
+    t1 = time.perf_counter()
+    B.pack(scenes, [500] * r)
+    t2 = time.perf_counter()
+    batch = B.pack(scenes, [500] * r)
+    t3 = time.perf_counter()
+    B.unpack(batch, scenes)
+    t4 = time.perf_counter()
+    return {"R": r, "N0": scene.n_spheres, "prepare_s": t1 - t0, "pack_first_s": t2 - t1, "pack_s": t3 - t2,
+            "unpack_s": t4 - t3, "megabytes": sum(a.nbytes for a in batch.arrays()) / 1e6,
+            "launch_particle_steps": 500 * r * scene.n_spheres}
+
+
 def campaign(rates: dict[int, dict[int, float]], replicas_cap: int) -> dict:
     """The shipped campaign's GPU hours from the measured whole-round rates (see the docstring)."""
     from tiltdem.sweeps.estimate import interpolate_log_n0, run_particle_steps
@@ -170,7 +192,20 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=128, help="threads per block")
     ap.add_argument("--target", type=float, default=5e8, help="particle-steps per timing")
     ap.add_argument("--out", default=None, help="write everything as JSON here")
+    ap.add_argument("--host-only", action="store_true",
+                    help="no GPU: what a 500-step launch costs the host (prepare, pack, unpack) for R = 1, 10, 100, "
+                         "256 at N0 = 846 and 2370")
     args = ap.parse_args(argv)
+    if args.host_only:
+        for n0 in (846, 2370):
+            cfg, sc = settled(SCALES[n0], 2000)
+            for r in (1, 10, 100, 256):
+                h = host_costs(cfg, sc, r)
+                say(f"N0 = {n0}, R = {r}: prepare {h['prepare_s']:.3f} s, pack {h['pack_s']:.3f} s (first "
+                    f"{h['pack_first_s']:.3f} s), unpack {h['unpack_s']:.3f} s, {h['megabytes']:.0f} MB; the launch "
+                    f"is {h['launch_particle_steps']:.3g} particle-steps: the host alone caps a round at "
+                    f"{h['launch_particle_steps'] / (h['prepare_s'] + h['pack_s'] + h['unpack_s']) / 1e6:.0f} M/s")
+        return 0
     import numba
 
     from tiltdem.ensemble.device import gpu_status

@@ -98,6 +98,8 @@ WRITTEN = ("pos", "vel", "omega", "force", "torque", "active", "removed_step", "
 
 def _stack(arrays: list[np.ndarray], rows: int | None = None) -> np.ndarray:
     """Arrays of one shape but their first axis (at most ``rows``) stacked, zero-padded to ``rows``."""
+    if rows is None and all(a.shape == arrays[0].shape for a in arrays):
+        return np.stack(arrays)  # the per-sphere arrays: one copy
     rows = max(a.shape[0] for a in arrays) if rows is None else rows
     out = np.zeros((len(arrays), rows) + arrays[0].shape[1:], dtype=arrays[0].dtype)
     for r, a in enumerate(arrays):
@@ -153,7 +155,7 @@ def pack(scenes: list, steps: list[int]) -> Batch:
         removed_reason=field(sp, "removed_reason"),
         pair_i=field(pr_, "i", P), pair_j=field(pr_, "j", P), pair_shear=field(pr_, "shear", P),
         pair_normal=field(pr_, "normal", P), pair_fn=field(pr_, "fn", P), pair_ft=field(pr_, "ft", P),
-        slot=field(sx, "slot", P), adj_start=field(sx, "adj_start"), contrib=np.zeros((R, 2 * P, K.S_C + 3)),
+        slot=field(sx, "slot", P), adj_start=field(sx, "adj_start"), contrib=np.empty((R, 2 * P, K.S_C + 3), np.float64),
         floor_shear=field(w, "floor_shear"), floor_fn=field(w, "floor_fn"), floor_ft=field(w, "floor_ft"),
         box_lo=field(w, "box_lo"), box_hi=field(w, "box_hi"), plate_shear=field(w, "plate_shear"),
         plate_normal=field(w, "plate_normal"), plate_fn=field(w, "plate_fn"), plate_ft=field(w, "plate_ft"),
@@ -210,10 +212,11 @@ def launch(batch: Batch, threads_per_block: int) -> None:
     from numba import cuda
 
     kern = K.advance_kernel()
-    host = batch.arrays()
-    dev = [cuda.to_device(a) for a in host]
-    kern[len(batch.ipar), threads_per_block](*dev)
     names = list(batch.__dataclass_fields__)
+    # the slots are scratch the kernel writes before it reads them: allocated there, never copied
+    dev = [cuda.device_array(a.shape, a.dtype) if name == "contrib" else cuda.to_device(a)
+           for name, a in zip(names, batch.arrays())]
+    kern[len(batch.ipar), threads_per_block](*dev)
     for name, d in zip(names, dev):
         if name in WRITTEN:
             setattr(batch, name, d.copy_to_host())
