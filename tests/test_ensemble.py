@@ -188,9 +188,11 @@ def test_a_stopped_ensemble_interrupts_its_runs():
         return out
 
     ens._advance_round = stop_after_one
-    cfgs = [RunConfig.build(**TINY, seed=s) for s in (1, 2)]
+    cfgs = [RunConfig.build(**TINY, seed=s) for s in (1, 2, 3)]
     got = run_ensemble(cfgs, lambda c, stepper: Experiment(c, stepper=stepper).run(), replicas=2, ensemble=ens)
-    assert len(got) == 2 and all(isinstance(err, EnsembleStopped) for _, _, err in got)
+    # the runs that had started end as interrupted; the pending third never starts
+    assert 1 <= len(got) <= 2 and all(isinstance(err, EnsembleStopped) for _, _, err in got)
+    assert 3 not in {c.seed for c, _, _ in got}
 
 
 def test_warnings_of_runs_in_threads_go_to_their_own_run():

@@ -64,6 +64,10 @@ class Ensemble:
         self._stopped = False
         self.stats = EnsembleStats()
 
+    @property
+    def stopped(self) -> bool:
+        return self._stopped
+
     def stop(self) -> None:
         """Stop every member run at its next request for steps (``EnsembleStopped``), and the waiting ones now."""
         with self._cond:
@@ -98,7 +102,8 @@ class Ensemble:
             finally:
                 with self._cond:
                     self._away -= 1
-                    self.stats.cpu_steps += int(done)
+            with self._cond:
+                self.stats.cpu_steps += int(done)
             return done, why, detail
         req = _Request(scene, int(n_steps))
         with self._cond:
@@ -150,7 +155,7 @@ def run_ensemble(items: Iterable[Any], run: Callable[[Any, Callable], Any], repl
     lock = threading.Lock()
 
     def worker() -> None:
-        while True:
+        while not ens.stopped:  # a stopped ensemble starts no pending run
             try:
                 it = todo.get_nowait()
             except queue.Empty:
