@@ -13,6 +13,10 @@ class ConfigError(TiltdemError, ValueError):
     def __init__(self, parameter: str, message: str):
         super().__init__(f"{parameter}: {message}")
         self.parameter = parameter
+        self.message = message
+
+    def __reduce__(self):  # rebuilt whole in another process (a spawned worker's error)
+        return (type(self), (self.parameter, self.message))
 
 
 class NumericalInstability(TiltdemError, RuntimeError):
@@ -22,3 +26,6 @@ class NumericalInstability(TiltdemError, RuntimeError):
         super().__init__(message)
         self.sphere = sphere
         self.step = step
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.sphere, self.step))

@@ -107,6 +107,8 @@ class Ensemble:
             return done, why, detail
         req = _Request(scene, int(n_steps))
         with self._cond:
+            if self._stopped:  # stopped since the check above
+                raise EnsembleStopped("the ensemble was stopped")
             self._waiting.append(req)
             self._cond.notify_all()
             while not req.finished:

@@ -26,7 +26,7 @@ import queue
 import shutil
 import tempfile
 import threading
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Callable
 
@@ -79,25 +79,52 @@ def compute_initial_state(config_json: str, states: str) -> str:
     return initial_state_key(cfg)
 
 
-def share_stages(configs: list, states: Path, log: Callable[[str], None], workers: int | None = None) -> int:
-    """Store the initial state of every point of ``configs`` that has none yet (``compute_initial_state``),
-    in parallel on ``workers`` spawned processes (default: one per core). Returns how many were computed."""
+def share_stages(configs: dict, states: Path, log: Callable[[str], None], workers: int | None = None) -> dict[str, str]:
+    """Store the initial state of every point of ``configs`` (key -> RunConfig) that has none yet
+    (``compute_initial_state``), in parallel on ``workers`` spawned processes (default: one per core).
+    Returns {run key: error text} for the runs of the points whose stages failed (their runs cannot
+    start); a damaged stored state is left to the runs, which then compute their own stages (as on
+    the CPU path). Ctrl-C cancels what has not started and ends the processes."""
     from ..protocol.initial_states import InitialStates, initial_state_key
 
     store = InitialStates(states)
-    missing = {}
-    for cfg in configs:
+    missing: dict[str, object] = {}
+    runs_of: dict[str, list[str]] = {}
+    for h, cfg in configs.items():
         key = initial_state_key(cfg)
-        if key not in missing and store.get(cfg) is None:
+        runs_of.setdefault(key, []).append(h)
+        if key in missing:
+            continue
+        try:
+            stored = store.get(cfg)
+        except ConfigError as exc:  # damaged: the runs compute their stages, unshared
+            log(f"{exc}")
+            stored = True
+        if stored is None:
             missing[key] = cfg
+    failed: dict[str, str] = {}
     if not missing:
-        return 0
+        return failed
     n = min(len(missing), workers or os.cpu_count() or 1)
     log(f"computing {len(missing)} initial state(s) on the CPU, {n} process(es)")
-    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
-        list(pool.map(compute_initial_state, [c.model_dump_json() for c in missing.values()],
-                      [str(states)] * len(missing)))
-    return len(missing)
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = {pool.submit(compute_initial_state, cfg.model_dump_json(), str(states)): key
+                   for key, cfg in missing.items()}
+        for fut in as_completed(futures):
+            key = futures[fut]
+            exc = fut.exception()
+            if exc is not None:
+                log(f"the stages of {key} failed: {type(exc).__name__}: {exc}")
+                for h in runs_of[key]:
+                    failed[h] = f"its stages failed: {type(exc).__name__}: {exc}"
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list(getattr(pool, "_processes", {}).values()):  # the running stages too
+            proc.terminate()
+        raise
+    pool.shutdown()
+    return failed
 
 
 def _enough_files(replicas: int) -> None:
@@ -123,11 +150,24 @@ def execute_on_gpu(sweep, configs: dict, catalog, runs_dir, todo: list[str], att
     check_runs([configs[h] for h in todo])
     replicas = replicas or DEFAULT_REPLICAS
     _enough_files(replicas)
-    share_stages([configs[h] for h in todo], runs_dir.parent / INITIAL_STATES, log, stage_workers)
-    estimates = dict(zip(todo, run_estimates([configs[h] for h in todo])))
+    max_attempts = 1 + sweep.retries
+    states = runs_dir.parent / INITIAL_STATES
+    try:
+        failed_stages = share_stages({h: configs[h] for h in todo}, states, log, stage_workers)
+    except KeyboardInterrupt:
+        report.interrupted = True
+        raise
+    for h, why in failed_stages.items():  # their runs cannot start: failed, as a run that raised
+        attempts[h] += 1
+        catalog.mark_failed(h, why, attempts[h], True)
+        report.failed += 1
+    todo = [h for h in todo if h not in failed_stages]
+    stored = {p.name for p in states.iterdir()} if states.is_dir() else set()
+    estimates = dict(zip(todo, run_estimates([configs[h] for h in todo], stored=stored)))
     groups: dict[int, list[str]] = {}
     for h in todo:
         groups.setdefault(configs[h].n0, []).append(h)
+    report.submitted = len(todo)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -136,9 +176,35 @@ def execute_on_gpu(sweep, configs: dict, catalog, runs_dir, todo: list[str], att
                    bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}{postfix}]")
     events: queue.Queue = queue.Queue()  # ("started" | "done" | "retry" | "failed" | "end", key, payload)
     left = set(todo)
-    max_attempts = 1 + sweep.retries
     ens = None
     worker = None
+
+    def note(kind: str, h: str, payload) -> None:
+        """One event of a run into the catalog, the report and the bar."""
+        if kind == "started":
+            catalog.mark_running(h)
+            return
+        attempts[h] += 1
+        if kind == "retry":
+            catalog.mark_failed(h, f"{type(payload).__name__}: {payload}", attempts[h], False)
+            report.retried += 1
+            return
+        left.discard(h)
+        if kind == "done":
+            catalog.mark_done(h, payload["summary"], payload["folder"], payload.get("worker"),
+                              payload.get("started"), payload.get("finished"), attempts=attempts[h])
+            report.done += 1
+        else:
+            catalog.mark_failed(h, f"{type(payload).__name__}: {payload}", attempts[h], True)
+            report.failed += 1
+            log(f"run {h} failed ({attempts[h]} attempts): {type(payload).__name__}: {payload}")
+        if bar:
+            bar.update(1)
+
+    def record(kind: str, h: str, payload) -> None:
+        with deferred_interrupt():  # one event recorded whole, or not at all
+            note(kind, h, payload)
+
     try:
         for n0, keys in sorted(groups.items()):
             ens = Ensemble(threads_per_block=threads_per_block)
@@ -146,15 +212,18 @@ def execute_on_gpu(sweep, configs: dict, catalog, runs_dir, todo: list[str], att
             for h in keys:
                 catalog.mark_submitted(h, estimate=estimates.get(h))
 
-            def one(h: str, stepper) -> None:
-                for attempt in range(1, max_attempts + 1):  # this call's attempts
+            def one(h: str, stepper, ens=ens) -> None:
+                tries = max(1, max_attempts - attempts[h])  # as the CPU path counts them: earlier attempts too
+                for attempt in range(1, tries + 1):
+                    if ens.stopped:
+                        return
                     events.put(("started", h, None))
                     try:
                         res = execute_run(configs[h].model_dump_json(), str(runs_dir.resolve()), h, stepper, "gpu")
                     except KeyboardInterrupt:
                         raise
                     except Exception as exc:  # noqa: BLE001 - recorded, tried again or failed
-                        events.put(("retry" if attempt < max_attempts else "failed", h, exc))
+                        events.put(("retry" if attempt < tries else "failed", h, exc))
                         continue
                     events.put(("done", h, res))
                     return
@@ -175,42 +244,31 @@ def execute_on_gpu(sweep, configs: dict, catalog, runs_dir, todo: list[str], att
                     if payload is not None:
                         raise payload
                     break
-                with deferred_interrupt():  # one run is recorded whole
-                    if kind == "started":
-                        catalog.mark_running(h)
-                        continue
-                    attempts[h] += 1
-                    if kind == "done":
-                        left.discard(h)
-                        catalog.mark_done(h, payload["summary"], payload["folder"], payload.get("worker"),
-                                          payload.get("started"), payload.get("finished"), attempts=attempts[h])
-                        report.done += 1
-                    elif kind == "retry":
-                        catalog.mark_failed(h, f"{type(payload).__name__}: {payload}", attempts[h], False)
-                        report.retried += 1
-                        continue
-                    else:
-                        left.discard(h)
-                        catalog.mark_failed(h, f"{type(payload).__name__}: {payload}", attempts[h], True)
-                        report.failed += 1
-                        log(f"run {h} failed ({attempts[h]} attempts): {type(payload).__name__}: {payload}")
-                    if bar:
-                        bar.update(1)
+                record(kind, h, payload)
             worker.join()
             st = ens.stats
             if st.launches:
                 log(f"ensemble of N0 = {n0}: {st.launches} launches, {st.replica_launches / st.launches:.1f} runs "
                     f"per launch on average, {st.device_particle_steps:.3g} particle-steps on the device, "
                     f"{st.cpu_steps} steps on the CPU")
-        report.submitted = len(todo)
-    except KeyboardInterrupt:
-        report.interrupted = True
-        if ens is not None:
-            ens.stop()  # each run ends as interrupted at its next request for steps
-        if worker is not None:
-            worker.join(timeout=120)
-        catalog.mark_pending(left)
-        log(f"interrupted: {report.done} run(s) finished in this call, {len(left)} back to pending")
+    except BaseException as exc:  # Ctrl-C, or an error here: no run may go on writing after we return
+        if isinstance(exc, KeyboardInterrupt):
+            report.interrupted = True
+        with deferred_interrupt():
+            if ens is not None:
+                ens.stop()  # each run ends as interrupted at its next request for steps
+            if worker is not None:
+                worker.join(timeout=120)
+            while True:  # what the runs did while they stopped
+                try:
+                    kind, h, payload = events.get_nowait()
+                except queue.Empty:
+                    break
+                if kind != "end":
+                    note(kind, h, payload)
+            catalog.mark_pending(left)
+        log(f"{'interrupted' if report.interrupted else 'stopped'}: {report.done} run(s) finished in this call, "
+            f"{len(left)} back to pending")
         raise
     finally:
         if bar:

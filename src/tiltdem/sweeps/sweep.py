@@ -155,7 +155,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
     (``execute_run``), e.g. for tests and benchmarks."""
     t0 = time.perf_counter()
     if not isinstance(sweep, Sweep):
-        sweep = load_sweep(sweep, out=out)
+        sweep = load_sweep(sweep, out=out, backend=backend)
     elif out is not None:
         sweep.out = Path(out)
     if workers is not None and workers < 1:
