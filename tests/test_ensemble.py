@@ -322,6 +322,9 @@ def test_a_gpu_sweep_fills_the_catalog_and_run_folders(tmp_path, monkeypatch):
     df = cat.frame()
     cat.close()
     assert set(df["backend"]) == {"gpu"} and set(df["status"]) == {"done"}
+    from tiltdem.sweeps.catalog import time_table
+
+    assert all(p.endswith("(gpu wall)") for p in time_table(df)["protocol"])  # not compared as one core's time
     for folder in df["folder"]:
         run = tmp_path / "g" / folder  # the catalog's folders are relative to the sweep's
         summary = json.loads((run / "summary.json").read_text())

@@ -343,7 +343,8 @@ def shown_table(df):
 def time_table(df):
     """Estimated against measured one-core wall time of the done runs, per N0, protocol and regime:
     columns N0, protocol, regime, runs, estimated [s], measured [s], ratio (measured/estimated). Runs
-    with no stored estimate (catalogs of an older tiltdem) are left out."""
+    with no stored estimate (catalogs of an older tiltdem) are left out; GPU runs are rows of their
+    own (protocol "... (gpu wall)"), their wall time being a share of the device's."""
     import pandas as pd
 
     cols = ["N0", "protocol", "regime", "runs", "estimated", "measured", "ratio"]
@@ -352,6 +353,9 @@ def time_table(df):
     done = df[(df["status"] == "done") & df["estimate"].notna() & df["wall_time"].notna()]
     protocol = protocol_names(done) if "adaptive_interval" in done else "fixed"
     done = done.assign(protocol=protocol, regime=done["regime"].fillna("undecided"))
+    if "backend" in done:  # a GPU run's wall time is one run's share of a device, not one core's: apart
+        gpu = done["backend"].fillna("cpu").str.contains("gpu")
+        done.loc[gpu, "protocol"] = done.loc[gpu, "protocol"].astype(str) + " (gpu wall)"
     if done.empty:
         return pd.DataFrame(columns=cols)
     g = done.groupby(["N0", "protocol", "regime"], as_index=False, dropna=False).agg(
