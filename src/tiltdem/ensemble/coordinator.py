@@ -44,11 +44,17 @@ class _Request:
 class EnsembleStats:
     """What the ensemble did: launches, replica-launches, device and CPU steps."""
 
-    launches: int = 0
-    replica_launches: int = 0
     device_particle_steps: int = 0
     cpu_steps: int = 0
     widths: list[int] = field(default_factory=list)  # replicas per launch
+
+    @property
+    def launches(self) -> int:
+        return len(self.widths)
+
+    @property
+    def replica_launches(self) -> int:
+        return sum(self.widths)
 
 
 class Ensemble:
@@ -131,8 +137,6 @@ class Ensemble:
             self._waiting.clear()
             self._cond.notify_all()
             return
-        self.stats.launches += 1
-        self.stats.replica_launches += len(reqs)
         self.stats.widths.append(len(reqs))
         for q, (done, why, detail) in zip(reqs, out):
             q.left -= done

@@ -31,6 +31,8 @@ columns F_*) and ``ipar`` (int64, columns I_*), gravity as (R, 3), the contact c
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 from numba import cuda, float64, int64
 
 from ..contact.parameters import CN, CT, KN, KT, MU
@@ -288,6 +290,7 @@ def advance_source(fpar, ipar, coef, gravity, pos, vel, omega, force, torque, po
 _COMPILED = {}
 
 
+@lru_cache(maxsize=1)
 def device_fingerprint() -> str:
     """The GPU step of this tiltdem: 12 hex digits of the sha256 of this kernel's and the batch's
     sources and of the CPU engine's fingerprint (whose functions it compiles). Written in the

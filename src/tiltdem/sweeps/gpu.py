@@ -33,6 +33,7 @@ from typing import Callable
 from ..errors import ConfigError
 from ..storage.output import deferred_interrupt
 from .runner import INITIAL_STATES, execute_run
+from .spec import GPU_REFUSES
 
 DEFAULT_REPLICAS = 256  # runs stepped together per launch (a GPU wants hundreds of thread blocks)
 THREADS_PER_BLOCK = 128
@@ -53,7 +54,7 @@ def check_runs(runs) -> None:
     """Refuse runs the device would not step (sleeping spheres, the energy balance): a sweep loaded
     for the CPU (``load_sweep(..., backend="cpu")``) has sleeping spheres by default."""
     for cfg in runs:
-        for name in ("sleeping", "energy_balance"):
+        for name in GPU_REFUSES:
             if getattr(cfg, name):
                 raise ConfigError(name, "the GPU backend does not do it (its steps would all run on the CPU): load "
                                         "the sweep with backend='gpu', or use the CPU backend")
@@ -85,7 +86,7 @@ def share_stages(configs: dict, states: Path, log: Callable[[str], None], worker
     Returns {run key: error text} for the runs of the points whose stages failed (their runs cannot
     start); a damaged stored state is left to the runs, which then compute their own stages (as on
     the CPU path). Ctrl-C cancels what has not started and ends the processes."""
-    from ..protocol.initial_states import InitialStates, initial_state_key
+    from ..protocol.initial_states import STATE, InitialStates, initial_state_key
 
     store = InitialStates(states)
     missing: dict[str, object] = {}
@@ -93,14 +94,7 @@ def share_stages(configs: dict, states: Path, log: Callable[[str], None], worker
     for h, cfg in configs.items():
         key = initial_state_key(cfg)
         runs_of.setdefault(key, []).append(h)
-        if key in missing:
-            continue
-        try:
-            stored = store.get(cfg)
-        except ConfigError as exc:  # damaged: the runs compute their stages, unshared
-            log(f"{exc}")
-            stored = True
-        if stored is None:
+        if key not in missing and not (store.path(cfg) / STATE).exists():  # as InitialStates.get tells none
             missing[key] = cfg
     failed: dict[str, str] = {}
     if not missing:

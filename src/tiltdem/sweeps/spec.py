@@ -52,6 +52,7 @@ SWEEP_DEFAULTS: dict[str, Any] = {"adaptive_interval": True, "sleeping": True}
 
 
 BACKENDS = ("cpu", "gpu")
+GPU_REFUSES = ("sleeping", "energy_balance")  # run fields the device does not do (its steps would all run on the CPU)
 
 
 def sweep_defaults(given: dict[str, Any], backend: str = "cpu") -> dict[str, Any]:
@@ -71,7 +72,7 @@ def check_backend(given: dict[str, Any], backend: str) -> None:
     if backend not in BACKENDS:
         raise ConfigError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if backend == "gpu":
-        for name in ("sleeping", "energy_balance"):
+        for name in GPU_REFUSES:
             if given.get(name):
                 raise ConfigError(name, f"the GPU backend does not do it (its steps would all run on the CPU): "
                                         f"remove {name} = true from the sweep file, or use --backend cpu")
