@@ -80,9 +80,10 @@ def _params():
 
 @pytest.fixture(scope="session")
 def workdir(tmp_path_factory):
-    """The folder the examples run in: empty but for the repository's sweep files."""
+    """The folder the examples run in: empty but for the repository's sweep files and results."""
     folder = tmp_path_factory.mktemp("docs")
     (folder / "sweeps").symlink_to(ROOT / "sweeps")
+    (folder / "results").symlink_to(ROOT / "results")
     return folder
 
 

@@ -169,7 +169,8 @@ def _regime_plane(ax, table, x: str, y: str) -> None:
 # ---------------------------------------------------------------------- Figure 6
 def figure6(df, out: str | Path, pdf: bool = False, z0: float = PAPER_Z0) -> list[Path]:
     """z_c (a) and n_c (b) against N0 for each theta: mean +- std over seeds, with the model's line
-    (the paper's z_c) and band (its z_c min-max), ``model.PAPER_*``."""
+    (the paper's z_0 and z_c) and band (its z_c min-max), ``model.PAPER_*``; and, open markers, eq. 6
+    for each point's own mean z_0 with the paper's z_c (z_0 moves with theta and N0)."""
     df = _done(df)
     fig, (ax_z, ax_n) = figure(1, 2, figsize=(8.6, 3.6))
     have = df[df["regime"] == "triggered"] if not df.empty else df  # the avalanches the model describes
@@ -182,9 +183,17 @@ def figure6(df, out: str | Path, pdf: bool = False, z0: float = PAPER_Z0) -> lis
         g = have[_near(have["theta"], theta)]
         for ax, col in ((ax_z, "z_c"), (ax_n, "n_c")):
             s = _stats(g[g[col].notna()], "N0", col)
-            ax.errorbar(_dodged(s["N0"], k, len(thetas), span), s["mean"], yerr=s["std"],
-                        marker=MARKERS[k % len(MARKERS)], ms=4, capsize=2, ls="none",
-                        label=rf"$\theta$ = {theta:g}°")
+            bars = ax.errorbar(_dodged(s["N0"], k, len(thetas), span), s["mean"], yerr=s["std"],
+                               marker=MARKERS[k % len(MARKERS)], ms=4, capsize=2, ls="none",
+                               label=rf"$\theta$ = {theta:g}°")
+        own = _stats(g[g["z0"].notna()], "N0", "z0")
+        if not own.empty:
+            predicted = [n_c_predicted(z, PAPER_ZC, int(n)) for n, z in zip(own["N0"], own["mean"])]
+            ax_n.plot(_dodged(own["N0"], k, len(thetas), span), predicted, ls="none", marker=MARKERS[k % len(MARKERS)],
+                      ms=6, mfc="none", color=bars[0].get_color())
+    if thetas and have["z0"].notna().any():  # one legend entry for the open markers of every theta
+        ax_n.plot([], [], ls="none", marker="o", ms=6, mfc="none", color="0.4",
+                  label=r"eq. 6, the point's own $\bar z_0$")
     n0_max = max(2400.0, float(have["N0"].max()) if not have.empty else 0.0)
     n0 = np.unique(np.linspace(60.0, n0_max, 300).astype(int))
     ax_z.axhline(PAPER_ZC, color="k", ls="--", lw=1, label=rf"model $\bar z_c$ = {PAPER_ZC:g}")

@@ -1,0 +1,114 @@
+"""Per-point tables of a sweep's exported catalog, beside the paper's numbers (docs/results.md).
+
+    python results/summarize.py results/fig6-reduced/runs.csv [--by N0 theta]
+
+Reads the CSV of ``tiltdem catalog FOLDER --csv FILE`` (its done runs) and prints Markdown:
+
+* per point (the ``--by`` columns): seeds, regimes, z̄_0, n_c, z̄_c and r_m as mean ± standard
+  deviation over the triggered runs; eq. 6's n_c from the point's measured z̄_0 and mean z̄_c, and
+  from the paper's z̄_c = 4.27; φ_c by eq. 7 from the measured n_c;
+* the pooled z̄_c of the triggered runs with N0 > 90 and θ > 18° (the paper's 4.27, range
+  3.98-4.51), with a 95 % confidence interval of the mean (Student's t), and φ_c pooled likewise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
+
+from tiltdem.model import PAPER_ZC, PAPER_ZC_MAX, PAPER_ZC_MIN, n_c_predicted, phi_c  # noqa: E402
+
+# two-sided 95 % Student t quantiles by degrees of freedom (scipy is not a dependency)
+T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
+       12: 2.179, 15: 2.131, 20: 2.086, 25: 2.060, 30: 2.042, 40: 2.021, 60: 2.000, 120: 1.980}
+
+
+def t95(dof: int) -> float:
+    """The 95 % two-sided t quantile for ``dof`` degrees of freedom (the next tabulated one below)."""
+    if dof < 1:
+        return math.nan
+    return T95[max(k for k in T95 if k <= dof)] if dof <= 120 else 1.960
+
+
+def mean_sd(values, digits: int = 3) -> str:
+    """"mean ± standard deviation" (ddof = 1) of the finite values, ``digits`` decimals; "-" if none."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "-"
+    if v.size == 1:
+        return f"{v[0]:.{digits}f}"
+    return f"{v.mean():.{digits}f} ± {v.std(ddof=1):.{digits}f}"
+
+
+def mean_ci(values) -> tuple[float, float, int]:
+    """Mean, half-width of its 95 % confidence interval, count."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size < 2:
+        return (float(v.mean()) if v.size else math.nan), math.nan, int(v.size)
+    return float(v.mean()), t95(v.size - 1) * float(v.std(ddof=1)) / math.sqrt(v.size), int(v.size)
+
+
+def point_table(df: pd.DataFrame, by: list[str]) -> list[str]:
+    head = by + ["seeds", "regimes (none/triggered/instant)", "z̄_0", "n_c", "z̄_c", "r_m",
+                 "eq. 6: n_c (our z̄_0, z̄_c)", "eq. 6: n_c (our z̄_0, z̄_c = 4.27)", "φ_c (measured n_c)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, g in df.groupby(by, sort=True):
+        key = key if isinstance(key, tuple) else (key,)
+        trig = g[g.regime == "triggered"]
+        n0 = int(g.N0.iloc[0])
+        counts = "/".join(str(int((g.regime == r).sum())) for r in ("none", "triggered", "instant"))
+        z0 = g.z0.dropna()
+        ours = paper_zc = phi = "-"
+        if len(trig) and len(z0):
+            ours = f"{n_c_predicted(z0.mean(), trig.z_c.mean(), n0):.1f}"
+            paper_zc = f"{n_c_predicted(z0.mean(), PAPER_ZC, n0):.1f}"
+            phi = mean_sd([phi_c(n, n0) for n in trig.n_c])
+        cells = [f"{k:g}" for k in key] + [str(len(g)), counts, mean_sd(z0), mean_sd(trig.n_c, 1), mean_sd(trig.z_c),
+                                          mean_sd(trig.r_m), ours, paper_zc, phi]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def pooled(df: pd.DataFrame) -> list[str]:
+    trig = df[(df.regime == "triggered") & (df.N0 > 90) & (df.theta > 18.0)]
+    if trig.empty:
+        return ["No triggered run with N0 > 90 and θ > 18°."]
+    zc, zc_ci, n = mean_ci(trig.z_c)
+    phis = [phi_c(nc, int(n0)) for nc, n0 in zip(trig.n_c, trig.N0)]
+    ph, ph_ci, _ = mean_ci(phis)
+    return [f"Pooled over the {n} triggered runs with N0 > 90 and θ > 18°: z̄_c = {zc:.3f} ± {zc_ci:.3f} "
+            f"(95 % CI of the mean; runs range {trig.z_c.min():.2f}-{trig.z_c.max():.2f}, standard deviation "
+            f"{trig.z_c.std(ddof=1):.2f}); the paper: {PAPER_ZC} ({PAPER_ZC_MIN}-{PAPER_ZC_MAX}). "
+            f"φ_c = {ph:.3f} ± {ph_ci:.3f} (the paper: 0.82)."]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("csv", type=Path, help="a catalog exported by `tiltdem catalog FOLDER --csv FILE`")
+    ap.add_argument("--by", nargs="+", default=["N0", "theta"], help="the columns that make a point")
+    args = ap.parse_args(argv)
+    df = pd.read_csv(args.csv)
+    missing = [c for c in args.by + ["status", "regime", "N0", "theta", "z0", "n_c", "z_c", "r_m"] if c not in df]
+    if missing:
+        print(f"error: {args.csv} has no column {', '.join(missing)} (a `tiltdem catalog --csv` export?)",
+              file=sys.stderr)
+        return 2
+    done = df[df.status == "done"]
+    print(f"{len(done)} done runs of {len(df)} in {args.csv}\n")
+    print("\n".join(point_table(done, args.by)))
+    print()
+    print("\n".join(pooled(done)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
