@@ -527,6 +527,56 @@ def test_the_estimate_of_a_run_without_avalanche_is_the_measured_one():
 
 
 @pytest.mark.unit
+def test_the_estimate_learns_from_the_done_runs_of_a_point():
+    """The paper's regimes misjudge some points (an instant avalanche at 28 deg, high fences that
+    keep every sphere), so a point's done runs cost its other seeds: an instant avalanche (in the
+    stages every seed shares) costs nothing once the stages are stored, a pile that kept every sphere
+    many times a triggered one; a run of unknown regime teaches nothing, and another point is not
+    re-costed. The progress bar's ETA re-costs a point's pending seeds when one of them finishes."""
+    from tiltdem.protocol.initial_states import initial_state_key
+    from tiltdem.sweeps.estimate import REFERENCE, known_outcomes, run_estimates, stage_seconds
+    from tiltdem.sweeps.sweep import _Eta
+
+    seed1, seed2 = RunConfig(scale=3, theta=20.0, seed=1), RunConfig(scale=3, theta=20.0, seed=2)
+    key = initial_state_key(seed2)
+    learnt = known_outcomes([(seed1, "instant", 0), (seed2, None, 3), (seed2, "triggered", float("nan")),
+                             (seed2, "triggered", None)])
+    assert learnt == {key: [("instant", 0)]}
+    assert run_seconds(seed2, REFERENCE, learnt) == pytest.approx(stage_seconds(seed2, REFERENCE))
+    assert run_estimates([seed2], REFERENCE, stored={key}, outcomes=learnt) == [pytest.approx(0.0, abs=1e-9)]
+    kept = {key: [("none", seed2.n0)]}
+    assert run_seconds(seed2, REFERENCE, kept) > 3 * run_seconds(seed2, REFERENCE)  # 4.3x with the fixed interval
+    other = RunConfig(scale=3, theta=22.0, seed=2)
+    assert run_seconds(other, REFERENCE, learnt) == run_seconds(other, REFERENCE)
+
+    configs = {run_key(c): c for c in (seed1, seed2, other)}
+    h1, h2, h3 = configs
+    eta = _Eta(configs, list(configs), 1)
+    before = dict(eta.est)
+    eta.finished(h1, 10.0, {"regime": "instant", "n_extractions": 0})
+    assert h1 not in eta.est and before[h2] > 0 and eta.est[h2] == pytest.approx(0.0, abs=1e-9)
+    assert eta.est[h3] == before[h3]
+
+
+@pytest.mark.unit
+def test_the_dry_run_of_a_resumed_sweep_costs_the_runs_left(tmp_path, capsys):
+    """A sweep folder with done runs: the dry-run says how many are done, lists them as done, and
+    costs the runs left, the seeds of a point with a done instant avalanche at nothing but its
+    stages."""
+    toml = tiny_toml(tmp_path / "t.toml")
+    sweep = load_sweep(toml, out=tmp_path / "sw")
+    done = next(c for c in sweep.runs if c.theta == 30.0 and c.seed == 1)
+    with Catalog(tmp_path / "sw") as catalog:
+        catalog.add(sweep.runs)
+        catalog.mark_done(run_key(done), {"regime": "instant", "n_extractions": 0, "status": "completed"},
+                          tmp_path / "sw" / "runs" / run_key(done))
+    assert main(["sweep", str(toml), "--out", str(tmp_path / "sw"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"1 done in {tmp_path / 'sw'}" in out and f"for the {len(sweep) - 1} left" in out
+    assert f"{run_key(done)}  theta=30.0, seed=1  (N0 = 90, fixed, done)" in out
+
+
+@pytest.mark.unit
 def test_calibration_rates_interpolate_and_fall_back_to_the_reference(tmp_path, monkeypatch):
     """Rates between measured sizes are interpolated in log N0 and held outside them; a calibration
     file measured with another engine, or none, gives the reference with a note saying so."""

@@ -151,6 +151,21 @@ def _frames(folders):
         raise ConfigError("folders", str(exc)) from None
 
 
+def _resumed(sweep) -> tuple[set[str], set[str], dict]:
+    """What the sweep's folder already holds, if it exists: the done runs' keys, the stored initial
+    states' keys, and the done runs' outcomes by point (``sweeps.estimate.known_outcomes``)."""
+    from ..sweeps.catalog import Catalog, catalog_path
+    from ..sweeps.estimate import catalog_outcomes
+    from ..sweeps.runner import INITIAL_STATES
+
+    if not catalog_path(sweep.out).exists():
+        return set(), set(), {}
+    with Catalog(sweep.out, create=False) as catalog:
+        done, outcomes = set(catalog.hashes(status="done")), catalog_outcomes(catalog)
+    states = Path(sweep.out) / INITIAL_STATES
+    return done, ({p.name for p in states.iterdir()} if states.is_dir() else set()), outcomes
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from ..sweeps.spec import load_sweep
     from ..sweeps.sweep import run_sweep
@@ -164,8 +179,18 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from ..sweeps.keys import run_key
 
         cal = load_calibration()
+        done, stored, outcomes = _resumed(sweep)
+        left = [c for c in sweep.runs if run_key(c) not in done]
+        cost = human(sweep_seconds(left, cal, stored, outcomes))
+        if not left:
+            progress = f"all done in {sweep.out}"
+        elif len(left) < len(sweep):
+            progress = (f"{len(sweep) - len(left)} done in {sweep.out}, estimated {cost} on one core for the "
+                        f"{len(left)} left (points with done runs costed by what those did)")
+        else:
+            progress = f"estimated {cost} on one core"
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
-              f"estimated {human(sweep_seconds(sweep.runs, cal))} on one core")
+              + progress)
         print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''}; each run's time below "
               "counts its stages, the total counts them once per point)")
         if args.backend == "gpu":
@@ -174,8 +199,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         for cfg in sweep.runs:
             d = cfg.model_dump()
             protocol = cfg.protocol_label()
+            cost = "done" if run_key(cfg) in done else f"~{human(run_seconds(cfg, cal, outcomes))}"
             print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
-                  + f"  (N0 = {cfg.n0}, {protocol}, ~{human(run_seconds(cfg, cal))})")
+                  + f"  (N0 = {cfg.n0}, {protocol}, {cost})")
         return 0
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,

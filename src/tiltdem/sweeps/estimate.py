@@ -23,9 +23,11 @@ extraction with one sphere fewer each time. Three inputs, each measured:
   sooner, ``NO_AVALANCHE_EMPTYING``), else a
   triggered avalanche at eq. 6's n_c for the paper's z_0 and z_c (``model.paper_n_c``, about
   N0/10). This is the weakest input: instant avalanches (large theta, low mu, low fences) end at
-  n = 0, so for sweeps with many of them the
-  estimate is an upper bound. ``tiltdem catalog`` shows each sweep's estimate against its measured
-  time, per scale and regime.
+  n = 0, and high fences keep every sphere at any theta. So once a point has done runs (a sweep
+  resumed, or its first seed finished), its other seeds are costed by what those did instead
+  (``known_outcomes``: their regimes and numbers of extractions, through the same model): the
+  dry-run of a resumed sweep and the progress bar's ETA use them. ``tiltdem catalog`` shows each
+  sweep's estimate against its measured time, per scale and regime.
 """
 
 from __future__ import annotations
@@ -236,14 +238,21 @@ def stage_particle_steps(cfg: RunConfig) -> float:
     return (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * cfg.n0
 
 
-def run_particle_steps(cfg: RunConfig) -> float:
+def run_particle_steps(cfg: RunConfig, outcome: tuple[str, int] | None = None) -> float:
     """Expected particle-steps of one run, its stages included (with sleeping spheres: as many plain
-    particle-steps as cost the same wall time)."""
+    particle-steps as cost the same wall time). ``outcome``: (regime, extractions) the run is known
+    to make (another seed's of its point, ``known_outcomes``); None: the paper's regimes predict it."""
     n0 = cfg.n0
-    n = expected_extractions(cfg)
-    # an avalanche is expected unless below the lower critical angle or max_extractions stops it first
-    triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n == paper_n_c(n0)
-    below = cfg.theta < PAPER_LOWER_CRITICAL_ANGLE  # no avalanche expected
+    if outcome is None:
+        n = expected_extractions(cfg)
+        # an avalanche is expected unless below the lower critical angle or max_extractions stops it first
+        triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n == paper_n_c(n0)
+        below = cfg.theta < PAPER_LOWER_CRITICAL_ANGLE  # no avalanche expected
+    else:
+        regime, n = outcome
+        n = min(int(n), cfg.max_extractions) if cfg.max_extractions is not None else int(n)
+        triggered = regime == "triggered"
+        below = regime == "none"
     per = adaptive_quiet_interval(cfg) if cfg.adaptive_interval else cfg.interval
     if cfg.adaptive_interval and below:  # piles that do not avalanche are seldom quiet (measured)
         per = min(cfg.interval, max(per, NO_AVALANCHE_INTERVAL))
@@ -257,9 +266,41 @@ def run_particle_steps(cfg: RunConfig) -> float:
     return stage_particle_steps(cfg) + extraction
 
 
-def run_seconds(cfg: RunConfig, calibration: Calibration | None = None) -> float:
-    """Estimated wall time [s] of one run on one core, its stages computed."""
+# What the done runs of a point did: initial-state key -> [(regime, extractions), ...] (known_outcomes)
+Outcomes = dict[str, list[tuple[str, int]]]
+
+
+def known_outcomes(rows) -> Outcomes:
+    """The outcomes of done runs, by point: ``rows`` are (config, regime, extractions) of done runs
+    (a catalog's). The seeds of a point start from the same initial state, so an instant avalanche
+    is every seed's, and a point that kept every sphere for one seed mostly does for the others."""
+    from ..protocol.initial_states import initial_state_key
+
+    out: Outcomes = {}
+    for cfg, regime, n in rows:
+        if regime in ("none", "triggered", "instant") and n is not None and n == n:  # n == n: not NaN
+            out.setdefault(initial_state_key(cfg), []).append((regime, int(n)))
+    return out
+
+
+def catalog_outcomes(catalog) -> Outcomes:
+    """``known_outcomes`` of a sweep catalog's done runs (``sweeps.catalog.Catalog``)."""
+    rows = []
+    for h in catalog.hashes(status="done"):
+        row = catalog.row(h)
+        rows.append((catalog.config(h), row.get("regime"), row.get("n_extractions")))
+    return known_outcomes(rows)
+
+
+def run_seconds(cfg: RunConfig, calibration: Calibration | None = None, outcomes: Outcomes | None = None) -> float:
+    """Estimated wall time [s] of one run on one core, its stages computed: the mean cost of the
+    outcomes its point's done runs had, if ``outcomes`` knows any, else by the paper's regimes."""
+    from ..protocol.initial_states import initial_state_key
+
     cal = calibration or load_calibration()
+    known = (outcomes or {}).get(initial_state_key(cfg)) if outcomes else None
+    if known:
+        return sum(run_particle_steps(cfg, o) for o in known) / len(known) / cal.rate(cfg.n0)
     return run_particle_steps(cfg) / cal.rate(cfg.n0)
 
 
@@ -269,9 +310,11 @@ def stage_seconds(cfg: RunConfig, calibration: Calibration | None = None) -> flo
     return stage_particle_steps(cfg) / cal.rate(cfg.n0)
 
 
-def run_estimates(runs, calibration: Calibration | None = None, stored=()) -> list[float]:
+def run_estimates(runs, calibration: Calibration | None = None, stored=(), outcomes: Outcomes | None = None
+                  ) -> list[float]:
     """Estimated one-core wall time [s] of each of ``runs``, in order: the stages are paid by the
-    first run of each initial state not in ``stored`` (keys), the others start from them."""
+    first run of each initial state not in ``stored`` (keys), the others start from them; a point
+    with done runs in ``outcomes`` is costed by what they did (``run_seconds``)."""
     from ..protocol.initial_states import initial_state_key
 
     cal = calibration or load_calibration()
@@ -279,14 +322,15 @@ def run_estimates(runs, calibration: Calibration | None = None, stored=()) -> li
     out = []
     for c in runs:
         key = initial_state_key(c)
-        out.append(run_seconds(c, cal) - (stage_seconds(c, cal) if key in computed else 0.0))
+        out.append(run_seconds(c, cal, outcomes) - (stage_seconds(c, cal) if key in computed else 0.0))
         computed.add(key)
     return out
 
 
-def sweep_seconds(runs, calibration: Calibration | None = None) -> float:
-    """Estimated one-core wall time [s] of ``runs``, the stages of each initial state computed once."""
-    return sum(run_estimates(runs, calibration))
+def sweep_seconds(runs, calibration: Calibration | None = None, stored=(), outcomes: Outcomes | None = None) -> float:
+    """Estimated one-core wall time [s] of ``runs``, the stages of each initial state computed once
+    (not at all for the keys in ``stored``)."""
+    return sum(run_estimates(runs, calibration, stored, outcomes))
 
 
 def human(seconds: float) -> str:

@@ -101,15 +101,16 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
 ORDERS = ("cheap", "long", "file")
 
 
-def _ordered(todo: list[str], configs: dict, order: str) -> list[str]:
+def _ordered(todo: list[str], configs: dict, order: str, outcomes=None) -> list[str]:
     """``todo`` in ``order``, then the first run of every point (initial state) moved to the front, so
-    that the other seeds of a point start from the stages it stores (``protocol.initial_states``)."""
+    that the other seeds of a point start from the stages it stores (``protocol.initial_states``).
+    ``outcomes``: what done runs of the points did (``estimate.known_outcomes``), for the costs."""
     from ..protocol.initial_states import initial_state_key
     from .estimate import load_calibration, run_seconds
 
     if order != "file":
         cal = load_calibration()
-        cost = {h: run_seconds(configs[h], cal) for h in todo}
+        cost = {h: run_seconds(configs[h], cal, outcomes) for h in todo}
         todo = sorted(todo, key=lambda h: cost[h], reverse=(order == "long"))  # stable: file order among equals
     seen: set[str] = set()
     first = []
@@ -189,7 +190,10 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
                 f"{fixed['partials_kept']} partial run folder(s) kept to resume")
         wanted = {run_key(c): c for c in sweep.runs}
         status = {h: catalog.row(h) for h in wanted}
-        todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order)
+        from .estimate import catalog_outcomes
+
+        outcomes = catalog_outcomes(catalog)  # what done runs of each point did: the costs of the others
+        todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order, outcomes)
         report = SweepReport(folder=folder, total=len(wanted))
         report.skipped = sum(1 for h in wanted if status[h]["status"] == "done")
         n_failed_before = sum(1 for h in wanted if status[h]["status"] == "failed")
@@ -211,7 +215,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
                            progress, log, replicas)
         else:
             _execute(sweep, wanted, catalog, runs_dir, todo, {h: status[h]["attempts"] for h in todo}, report,
-                     workers, scheduler, client, progress, log, task or execute_run)
+                     workers, scheduler, client, progress, log, task or execute_run, outcomes)
         report.counts = catalog.counts()
         report.times = _times(catalog, todo)
         report.elapsed = time.perf_counter() - t0
@@ -233,21 +237,38 @@ def _times(catalog, hashes) -> str | None:
 class _Eta:
     """Time left, from each run's estimated cost (tiltdem.sweeps.estimate) scaled by how long the
     finished runs really took: runs of one sweep differ by orders of magnitude (an instant avalanche
-    against a run that extracts every sphere), so counting runs alone would mislead."""
+    against a run that extracts every sphere), so counting runs alone would mislead. A finished
+    run's regime and extractions re-cost the pending seeds of its point (``estimate.known_outcomes``)."""
 
-    def __init__(self, configs: dict, todo, n_workers: int, states: Path | None = None):
+    def __init__(self, configs: dict, todo, n_workers: int, states: Path | None = None, outcomes=None):
+        from ..protocol.initial_states import initial_state_key
         from .estimate import run_estimates
 
         stored = {p.name for p in states.iterdir()} if states is not None and states.is_dir() else set()
-        self.est = dict(zip(todo, run_estimates([configs[h] for h in todo], stored=stored)))
+        self.configs = configs
+        self.outcomes = {k: list(v) for k, v in (outcomes or {}).items()}
+        self.est = dict(zip(todo, run_estimates([configs[h] for h in todo], stored=stored, outcomes=self.outcomes)))
+        self.point = {h: initial_state_key(configs[h]) for h in todo}
         self.done_est = 0.0
         self.done_wall = 0.0
         self.workers = max(1, n_workers)
 
-    def finished(self, h: str, wall: float | None) -> None:
+    def finished(self, h: str, wall: float | None, summary: dict | None = None) -> None:
+        from .estimate import run_seconds, stage_seconds
+
         if wall:
-            self.done_est += self.est.get(h, 0.0)
+            self.done_est += self.est.pop(h, 0.0)
             self.done_wall += wall
+        else:
+            self.est.pop(h, None)
+        regime, n = (summary or {}).get("regime"), (summary or {}).get("n_extractions")
+        if regime in ("none", "triggered", "instant") and n is not None and h in self.point:
+            key = self.point[h]
+            self.outcomes.setdefault(key, []).append((regime, int(n)))
+            for other in self.est:  # its point's pending seeds start from the stored stages
+                if self.point.get(other) == key:
+                    cfg = self.configs[other]
+                    self.est[other] = run_seconds(cfg, outcomes=self.outcomes) - stage_seconds(cfg)
 
     def text(self, report, remaining) -> str:
         from .estimate import human
@@ -257,7 +278,8 @@ class _Eta:
         return f"{report.done} done, {report.failed} failed, ETA ~{human(left)}"
 
 
-def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers, scheduler, client, progress, log, task):
+def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers, scheduler, client, progress, log, task,
+             outcomes=None):
     """Submit the runs ``todo`` (keys of ``configs``) to Dask and record each outcome in the catalog."""
     from distributed import Client, wait
 
@@ -285,7 +307,7 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
 
         bar = tqdm(total=len(todo), unit="run", dynamic_ncols=True, desc=sweep.name,
                    bar_format="{desc}: {n}/{total} runs |{bar}| [{elapsed}{postfix}]")
-    eta = _Eta(configs, todo, n_workers, runs_dir.parent / INITIAL_STATES)
+    eta = _Eta(configs, todo, n_workers, runs_dir.parent / INITIAL_STATES, outcomes)
     if bar:
         bar.set_postfix_str(eta.text(report, todo) + " (estimated)")
     futures: dict[Any, str] = {}
@@ -329,7 +351,7 @@ def _execute(sweep, configs, catalog, runs_dir, todo, attempts, report, workers,
                         report.done += 1
                         if res.get("resumed_from"):
                             log(f"run {h} resumed from {res['resumed_from']} (resume {res['summary'].get('resumes')})")
-                        eta.finished(h, res["summary"].get("wall_time"))
+                        eta.finished(h, res["summary"].get("wall_time"), res["summary"])
                         if bar:
                             bar.set_postfix_str(eta.text(report, futures.values()), refresh=False)
                             bar.update(1)
