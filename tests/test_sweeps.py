@@ -576,6 +576,36 @@ def test_the_dry_run_of_a_resumed_sweep_costs_the_runs_left(tmp_path, capsys):
     assert f"{run_key(done)}  theta=30.0, seed=1  (N0 = 90, fixed, done)" in out
 
 
+def test_stages_only_stores_every_point_and_knows_its_instant_avalanches(tmp_path, capsys):
+    """`tiltdem sweep FILE --stages-only` stores each point's initial state once (its state.json
+    with z_0, N_out(0) and r(0)), lists which points avalanche instantly (at 60 deg the pile leaves
+    during the stages), runs nothing else, and the dry-run then costs that point's seeds at nothing
+    but reading the state; the sweep's runs start from the stored states, an instant one done at once."""
+    from tiltdem.protocol.initial_states import STATE, initial_state_key
+    from tiltdem.sweeps.stages import stored_outcomes
+
+    toml = tmp_path / "t.toml"
+    tiny_toml(toml)
+    toml.write_text(toml.read_text().replace(f"theta = {THETAS}", "theta = [20.0, 60.0]"))
+    out = tmp_path / "sw"
+    assert main(["sweep", str(toml), "--out", str(out), "--stages-only", "--workers", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "2 point(s) with stored stages" in text and "1 of them instant" in text
+    assert not (out / "catalog.sqlite").exists() and not (out / "runs").exists()
+    sweep = load_sweep(toml, out=out)
+    steep = next(c for c in sweep.runs if c.theta == 60.0)
+    info = json.loads((out / "initial-states" / initial_state_key(steep) / STATE).read_text())
+    assert info["r0"] > steep.avalanche_threshold and info["N_out0"] > 0
+    assert stored_outcomes(sweep.runs, out / "initial-states") == {initial_state_key(steep): [("instant", 0)]}
+    assert main(["sweep", str(toml), "--out", str(out), "--dry-run"]) == 0
+    assert f"{run_key(steep)}  theta=60.0, seed=1  (N0 = 90, fixed, ~0 s)" in capsys.readouterr().out
+    report = run_sweep(sweep, workers=1, progress=False, log=lambda m: None)
+    assert report.done == len(sweep)
+    df = Catalog(out).frame()
+    assert set(df[df.theta == 60.0]["regime"]) == {"instant"}
+    assert all(json.loads(js)["initial_state"] for js in df["summary"])  # every run started from a stored state
+
+
 @pytest.mark.unit
 def test_calibration_rates_interpolate_and_fall_back_to_the_reference(tmp_path, monkeypatch):
     """Rates between measured sizes are interpolated in log N0 and held outside them; a calibration

@@ -2,6 +2,7 @@
 
     tiltdem sweep sweeps/fig2b.toml [--workers 2] [--scheduler tcp://host:8786] [--out FOLDER]
     tiltdem sweep sweeps/fig6.toml --backend gpu [--replicas 256]   # ensembles on an NVIDIA GPU
+    tiltdem sweep sweeps/fig2c.toml --stages-only        # every point's stages: which are instant
     tiltdem catalog runs/fig2b [--status done] [--csv FILE]
     tiltdem calibrate [--scales 1 2 3 4 5]               # this machine's rates, for --dry-run estimates
     tiltdem phases runs/fig2b [--csv FILE]
@@ -57,6 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--replicas", type=_positive_int("replicas"), default=None,
                    help="gpu: runs stepped together (default 256)")
     s.add_argument("--dry-run", action="store_true", help="validate and list the runs; run nothing")
+    s.add_argument("--stages-only", action="store_true",
+                   help="compute and store every point's initial state (settle, shake, rest; --workers "
+                        "processes), list which points avalanche instantly, and run nothing else: the "
+                        "sweep's runs then start from them")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(handler=cmd_sweep)
 
@@ -153,17 +158,39 @@ def _frames(folders):
 
 def _resumed(sweep) -> tuple[set[str], set[str], dict]:
     """What the sweep's folder already holds, if it exists: the done runs' keys, the stored initial
-    states' keys, and the done runs' outcomes by point (``sweeps.estimate.known_outcomes``)."""
+    states' keys, and the outcomes by point (``sweeps.estimate.known_outcomes``) its done runs and its
+    stored stages (instant avalanches, ``sweeps.stages.stored_outcomes``) tell."""
     from ..sweeps.catalog import Catalog, catalog_path
     from ..sweeps.estimate import catalog_outcomes
     from ..sweeps.runner import INITIAL_STATES
+    from ..sweeps.stages import stored_outcomes
 
-    if not catalog_path(sweep.out).exists():
-        return set(), set(), {}
-    with Catalog(sweep.out, create=False) as catalog:
-        done, outcomes = set(catalog.hashes(status="done")), catalog_outcomes(catalog)
     states = Path(sweep.out) / INITIAL_STATES
-    return done, ({p.name for p in states.iterdir()} if states.is_dir() else set()), outcomes
+    stored = {p.name for p in states.iterdir()} if states.is_dir() else set()
+    done, outcomes = set(), {}
+    if catalog_path(sweep.out).exists():
+        with Catalog(sweep.out, create=False) as catalog:
+            done, outcomes = set(catalog.hashes(status="done")), catalog_outcomes(catalog)
+    return done, stored, {**outcomes, **stored_outcomes(sweep.runs, states)}
+
+
+def _stages_only(sweep, workers: int | None) -> int:
+    """``tiltdem sweep FILE --stages-only``: every point's stages stored, and a table of what they left."""
+    from ..sweeps.stages import run_stages
+
+    table = run_stages(sweep, workers, log=lambda m: print(m, file=sys.stderr))
+    varied = [k for k in sweep.varied if k != "seed"]
+    print("  " + "  ".join(f"{k:>12}" for k in varied) + "      N0      z0  N_out(0)  instant")
+    for row in table:
+        d = row["config"].model_dump()
+        z0 = f"{row['z0']:.3f}" if row["z0"] is not None else "-"
+        instant = {True: "yes", False: "no", None: "?"}[row["instant"]]
+        print("  " + "  ".join(f"{d[k]!s:>12}" for k in varied)
+              + f"  {row['N0']:>6}  {z0:>6}  {row['N_out0'] if row['N_out0'] is not None else '-':>8}  {instant:>7}")
+    n_instant = sum(1 for r in table if r["instant"])
+    print(f"{len(table)} point(s) with stored stages in {sweep.out}, {n_instant} of them instant avalanches "
+          "(every seed's: their runs only read the stored state)")
+    return 0
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -174,6 +201,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         sweep = load_sweep(args.sweep, out=args.out, backend=args.backend)
     except ConfigError as exc:
         return fail(str(exc))
+    if args.stages_only:
+        try:
+            return _stages_only(sweep, args.workers)
+        except ConfigError as exc:
+            return fail(str(exc))
+        except KeyboardInterrupt:
+            print("interrupted: the stored initial states are kept", file=sys.stderr)
+            return 130
     if args.dry_run:
         from ..sweeps.estimate import human, load_calibration, run_seconds, sweep_seconds
         from ..sweeps.keys import run_key

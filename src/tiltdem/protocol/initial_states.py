@@ -11,7 +11,8 @@ a run folder holds at its n = 0 checkpoint:
 * ``run.h5``: the run file so far: the stages' trace, the n = 0 row and snapshot (and, for an
   instant avalanche, its frames);
 * ``stages.log``: the lines of run.log the stages wrote;
-* ``state.json``: the key, the stage fields' values, the engine, who computed it and how long it took.
+* ``state.json``: the key, the stage fields' values, the engine, who computed it and how long it
+  took, and what the stages left: z_0, N_out(0) and r(0) (r(0) above the threshold: an instant avalanche).
 
 An entry is written to ``folder/.<key>.tmp-*`` and renamed, so it is whole or absent; when two runs
 compute the same key at once (seeds of one point on two workers), the first rename wins and the
@@ -117,8 +118,10 @@ class InitialStates:
             with open(exp.files.folder / "run.log", "rb") as f:
                 f.seek(log_from)
                 (tmp / "stages.log").write_bytes(f.read())
+            row0 = exp.rows[0]  # the n = 0 row: what the stages left (an instant avalanche is every seed's)
             write_json_atomic(tmp / STATE, {
                 "key": key, "format": FORMAT, "engine": engine_fingerprint(), "version": __version__,
+                "z0": row0.get("z_mean"), "N_out0": row0.get("N_out"), "r0": row0.get("r"),
                 "stage_values": stage_values(cfg), "computed_by": {"config_hash": cfg.config_hash(), "seed": cfg.seed,
                                                                    "folder": str(exp.files.folder)},
                 "stages_wall_time": exp.clock.wall(), "steps": exp.scene.step,

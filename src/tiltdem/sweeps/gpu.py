@@ -4,7 +4,7 @@
 
 1. **The stages first, on the CPU.** Every point's initial state (settle, shake, rest: the same for
    all its seeds) not yet in the sweep's store is computed once, by the CPU engine, in spawned
-   processes on the machine's cores (``compute_initial_state``). So every GPU run starts from a
+   processes on the machine's cores (``stages.share_stages``). So every GPU run starts from a
    stored state, as the CPU path's runs do, with the CPU's bits (a CPU sweep of the same folder
    reuses them unchanged), and no run shakes on the CPU while the others wait for it.
 2. **The runs, by N0.** The runs to do are grouped by N0 (the scene size of an ensemble); each group
@@ -20,20 +20,15 @@ by the next ``tiltdem sweep``) and goes back to pending.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 import queue
-import shutil
-import tempfile
 import threading
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from pathlib import Path
 from typing import Callable
 
 from ..errors import ConfigError
 from ..storage.output import deferred_interrupt
 from .runner import INITIAL_STATES, execute_run
 from .spec import GPU_REFUSES
+from .stages import share_stages
 
 DEFAULT_REPLICAS = 256  # runs stepped together per launch (a GPU wants hundreds of thread blocks)
 THREADS_PER_BLOCK = 128
@@ -58,67 +53,6 @@ def check_runs(runs) -> None:
             if getattr(cfg, name):
                 raise ConfigError(name, "the GPU backend does not do it (its steps would all run on the CPU): load "
                                         "the sweep with backend='gpu', or use the CPU backend")
-
-
-def compute_initial_state(config_json: str, states: str) -> str:
-    """Compute and store the initial state of a run's point on the CPU (its stages, then nothing:
-    ``max_extractions = 0``, in a scratch folder). Returns the key (for a spawned process)."""
-    from ..config import RunConfig
-    from ..protocol.experiment import Experiment
-    from ..protocol.initial_states import InitialStates, initial_state_key
-
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-    cfg = RunConfig.model_validate_json(config_json)
-    store = InitialStates(states)
-    if store.get(cfg) is None:
-        stages_only = RunConfig.build(**{**cfg.model_dump(), "max_extractions": 0})
-        scratch = tempfile.mkdtemp(prefix="stages-")
-        try:
-            Experiment(stages_only, initial_state=store).run(Path(scratch) / "run")
-        finally:
-            shutil.rmtree(scratch, ignore_errors=True)
-    return initial_state_key(cfg)
-
-
-def share_stages(configs: dict, states: Path, log: Callable[[str], None], workers: int | None = None) -> dict[str, str]:
-    """Store the initial state of every point of ``configs`` (key -> RunConfig) that has none yet
-    (``compute_initial_state``), in parallel on ``workers`` spawned processes (default: one per core).
-    Returns {run key: error text} for the runs of the points whose stages failed (their runs cannot
-    start); a damaged stored state is left to the runs, which then compute their own stages (as on
-    the CPU path). Ctrl-C cancels what has not started and ends the processes."""
-    from ..protocol.initial_states import STATE, InitialStates, initial_state_key
-
-    store = InitialStates(states)
-    missing: dict[str, object] = {}
-    runs_of: dict[str, list[str]] = {}
-    for h, cfg in configs.items():
-        key = initial_state_key(cfg)
-        runs_of.setdefault(key, []).append(h)
-        if key not in missing and not (store.path(cfg) / STATE).exists():  # as InitialStates.get tells none
-            missing[key] = cfg
-    failed: dict[str, str] = {}
-    if not missing:
-        return failed
-    n = min(len(missing), workers or os.cpu_count() or 1)
-    log(f"computing {len(missing)} initial state(s) on the CPU, {n} process(es)")
-    pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        futures = {pool.submit(compute_initial_state, cfg.model_dump_json(), str(states)): key
-                   for key, cfg in missing.items()}
-        for fut in as_completed(futures):
-            key = futures[fut]
-            exc = fut.exception()
-            if exc is not None:
-                log(f"the stages of {key} failed: {type(exc).__name__}: {exc}")
-                for h in runs_of[key]:
-                    failed[h] = f"its stages failed: {type(exc).__name__}: {exc}"
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list(getattr(pool, "_processes", {}).values()):  # the running stages too
-            proc.terminate()
-        raise
-    pool.shutdown()
-    return failed
 
 
 def _enough_files(replicas: int) -> None:

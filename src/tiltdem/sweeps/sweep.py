@@ -191,8 +191,10 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         wanted = {run_key(c): c for c in sweep.runs}
         status = {h: catalog.row(h) for h in wanted}
         from .estimate import catalog_outcomes
+        from .stages import stored_outcomes
 
-        outcomes = catalog_outcomes(catalog)  # what done runs of each point did: the costs of the others
+        # what done runs and stored stages (instant avalanches) tell of each point: the costs of its other runs
+        outcomes = {**catalog_outcomes(catalog), **stored_outcomes(sweep.runs, folder / INITIAL_STATES)}
         todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order, outcomes)
         report = SweepReport(folder=folder, total=len(wanted))
         report.skipped = sum(1 for h in wanted if status[h]["status"] == "done")
