@@ -588,6 +588,8 @@ def test_stages_only_stores_every_point_and_knows_its_instant_avalanches(tmp_pat
     tiny_toml(toml)
     toml.write_text(toml.read_text().replace(f"theta = {THETAS}", "theta = [20.0, 60.0]"))
     out = tmp_path / "sw"
+    assert main(["sweep", str(toml), "--out", str(out), "--stages-only", "--dry-run"]) == 0
+    assert "2 point(s)" in capsys.readouterr().out and not out.exists()  # the dry-run computes nothing
     assert main(["sweep", str(toml), "--out", str(out), "--stages-only", "--workers", "1"]) == 0
     text = capsys.readouterr().out
     assert "2 point(s) with stored stages" in text and "1 of them instant" in text
@@ -597,6 +599,8 @@ def test_stages_only_stores_every_point_and_knows_its_instant_avalanches(tmp_pat
     info = json.loads((out / "initial-states" / initial_state_key(steep) / STATE).read_text())
     assert info["r0"] > steep.avalanche_threshold and info["N_out0"] > 0
     assert stored_outcomes(sweep.runs, out / "initial-states") == {initial_state_key(steep): [("instant", 0)]}
+    assert main(["sweep", str(toml), "--out", str(out), "--stages-only", "--dry-run"]) == 0
+    assert "2 stored, 0 to compute" in capsys.readouterr().out
     assert main(["sweep", str(toml), "--out", str(out), "--dry-run"]) == 0
     assert f"{run_key(steep)}  theta=60.0, seed=1  (N0 = 90, fixed, ~0 s)" in capsys.readouterr().out
     report = run_sweep(sweep, workers=1, progress=False, log=lambda m: None)

@@ -193,6 +193,31 @@ def _stages_only(sweep, workers: int | None) -> int:
     return 0
 
 
+def _stages_dry_run(sweep) -> int:
+    """``tiltdem sweep FILE --stages-only --dry-run``: the points whose stages would be computed, and
+    their estimated cost; nothing is computed or written."""
+    from ..protocol.initial_states import STATE, initial_state_key
+    from ..sweeps.estimate import human, load_calibration, stage_seconds
+    from ..sweeps.runner import INITIAL_STATES
+
+    cal = load_calibration()
+    states = Path(sweep.out) / INITIAL_STATES
+    points: dict[str, object] = {}
+    for cfg in sweep.runs:
+        points.setdefault(initial_state_key(cfg), cfg)
+    stored = {k for k in points if (states / k / STATE).exists()}
+    left = [c for k, c in points.items() if k not in stored]
+    print(f"sweep {sweep.name}: {len(points)} point(s) ({len(sweep)} runs) -> {states}; {len(stored)} stored, "
+          f"{len(left)} to compute, estimated {human(sum(stage_seconds(c, cal) for c in left))} on one core")
+    print(f"  ({cal.describe()})")
+    varied = [k for k in sweep.varied if k != "seed"]
+    for key, cfg in points.items():
+        d = cfg.model_dump()
+        cost = "stored" if key in stored else f"~{human(stage_seconds(cfg, cal))}"
+        print(f"  {key}  " + ", ".join(f"{k}={d[k]}" for k in varied) + f"  (N0 = {cfg.n0}, {cost})")
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from ..sweeps.spec import load_sweep
     from ..sweeps.sweep import run_sweep
@@ -202,6 +227,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return fail(str(exc))
     if args.stages_only:
+        if args.dry_run:
+            return _stages_dry_run(sweep)
         try:
             return _stages_only(sweep, args.workers)
         except ConfigError as exc:
