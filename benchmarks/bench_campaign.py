@@ -40,6 +40,7 @@ from tiltdem.config import RunConfig  # noqa: E402
 from tiltdem.model import PAPER_LOWER_CRITICAL_ANGLE  # noqa: E402
 from tiltdem.sweeps.estimate import SLEEPING_WALL, SLEEPING_WALL_NO_AVALANCHE, Calibration, human, run_seconds, sweep_seconds  # noqa: E402
 from tiltdem.sweeps.spec import SWEEP_DEFAULTS, load_sweep  # noqa: E402
+from tiltdem.sweeps.stages import stored_outcomes  # noqa: E402
 
 SCALES = (1, 2, 3, 4, 5)
 THETAS = (12.0, 20.0)
@@ -61,10 +62,35 @@ def one_run(values: dict, store: str | None) -> dict:
             "shared": bool(store), "adaptive": cfg.adaptive_interval, "sleeping": cfg.sleeping}
 
 
-def shipped_runs() -> list[list[RunConfig]]:
-    """The shipped campaign: the runs of every sweep file but the demo ones, as shipped."""
+def shipped_sweeps():
+    """The shipped campaign: every sweep file but the demo ones, as shipped (``Sweep``s)."""
     files = sorted(glob.glob(str(HERE.parent / "sweeps" / "*.toml")))
-    return [load_sweep(f).runs for f in files if not Path(f).stem.startswith(("quick", "fig2b-small"))]
+    return [load_sweep(f) for f in files if not Path(f).stem.startswith(("quick", "fig2b-small"))]
+
+
+def shipped_runs() -> list[list[RunConfig]]:
+    """The runs of ``shipped_sweeps``, one list per file."""
+    return [sw.runs for sw in shipped_sweeps()]
+
+
+def known_instant(sweeps) -> tuple[dict, int, int]:
+    """The instant avalanches the sweeps' folders have stored stages of (``tiltdem sweep FILE
+    --stages-only``; ``sweeps.stages.stored_outcomes``, keyed by point): (outcomes, points with
+    stored stages, points in all)."""
+    from tiltdem.protocol.initial_states import initial_state_key
+    from tiltdem.sweeps.runner import INITIAL_STATES
+
+    outcomes, stored, points = {}, set(), set()
+    for sw in sweeps:
+        states = (HERE.parent / sw.out) if not Path(sw.out).is_absolute() else Path(sw.out)
+        states = states / INITIAL_STATES
+        outcomes.update(stored_outcomes(sw.runs, states))
+        for c in sw.runs:
+            key = initial_state_key(c)
+            points.add(key)
+            if (states / key).is_dir():
+                stored.add(key)
+    return outcomes, len(stored), len(points)
 
 
 def with_fields(cfg: RunConfig, **fields) -> RunConfig:
@@ -191,6 +217,15 @@ def extrapolate(cal: Calibration) -> list[str]:
     share = sum(run_seconds(c, cal) for c in no_av) / 3600  # as loaded: the sweep defaults
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
+    instant, n_stored, n_points = known_instant(shipped_sweeps())
+    if n_stored:
+        known = sum(sweep_seconds(runs, cal, outcomes=instant) for runs in sweeps) / 3600
+        known_adaptive = sum(sweep_seconds([with_fields(c, sleeping=False) for c in runs], cal, outcomes=instant)
+                             for runs in sweeps) / 3600
+        lines.append(f"Knowing the instant points: the stages of {n_stored} of the campaign's {n_points} points are "
+                     f"stored in the sweep folders (`tiltdem sweep FILE --stages-only`), {len(instant)} of them "
+                     f"instant avalanches, whose runs cost only their stages: the sweep defaults {known:.1f} h, the "
+                     f"adaptive interval alone {known_adaptive:.1f} h.")
     lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} and, below "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg, SLEEPING_WALL_NO_AVALANCHE = {SLEEPING_WALL_NO_AVALANCHE} "
                  "(whole runs; short sample runs, whose intervals are mostly the ringing every extraction wakes, gain less).")

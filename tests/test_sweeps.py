@@ -532,7 +532,8 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
     keep every sphere), so a point's done runs cost its other seeds: an instant avalanche (in the
     stages every seed shares) costs nothing once the stages are stored, a pile that kept every sphere
     many times a triggered one; a run of unknown regime teaches nothing, and another point is not
-    re-costed. The progress bar's ETA re-costs a point's pending seeds when one of them finishes."""
+    re-costed. The progress bar's ETA re-costs a point's pending seeds when one of them finishes, and
+    measures the machine's speed against what the finished run's outcome costs."""
     from tiltdem.protocol.initial_states import initial_state_key
     from tiltdem.sweeps.estimate import REFERENCE, known_outcomes, run_estimates, stage_seconds
     from tiltdem.sweeps.sweep import _Eta
@@ -556,6 +557,9 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
     eta.finished(h1, 10.0, {"regime": "instant", "n_extractions": 0})
     assert h1 not in eta.est and before[h2] > 0 and eta.est[h2] == pytest.approx(0.0, abs=1e-9)
     assert eta.est[h3] == before[h3]
+    # the speed factor compares the run's wall with what its outcome would have been estimated at
+    # (its stages, computed by itself), not with the a-priori triggered estimate
+    assert eta.done_est == pytest.approx(stage_seconds(seed1)) and before[h1] > 5 * eta.done_est
 
 
 @pytest.mark.unit

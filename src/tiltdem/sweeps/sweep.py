@@ -258,13 +258,20 @@ class _Eta:
     def finished(self, h: str, wall: float | None, summary: dict | None = None) -> None:
         from .estimate import run_seconds, stage_seconds
 
-        if wall:
-            self.done_est += self.est.pop(h, 0.0)
-            self.done_wall += wall
-        else:
-            self.est.pop(h, None)
         regime, n = (summary or {}).get("regime"), (summary or {}).get("n_extractions")
-        if regime in ("none", "triggered", "instant") and n is not None and h in self.point:
+        known = regime in ("none", "triggered", "instant") and n is not None and h in self.point
+        estimate = self.est.pop(h, 0.0)
+        if known:  # what this run would have been estimated at had its outcome been known: the
+            # factor then measures the machine, not the regime (an instant run estimated as a
+            # triggered one would otherwise make every other run look 100x cheaper)
+            cfg = self.configs[h]
+            estimate = run_seconds(cfg, outcomes={self.point[h]: [(regime, int(n))]})
+            if (summary or {}).get("initial_state") is not None:  # started from stored stages
+                estimate -= stage_seconds(cfg)
+        if wall:
+            self.done_est += estimate
+            self.done_wall += wall
+        if known:
             key = self.point[h]
             self.outcomes.setdefault(key, []).append((regime, int(n)))
             for other in self.est:  # its point's pending seeds start from the stored stages
