@@ -25,7 +25,7 @@ from tiltdem.config import RunConfig
 from tiltdem.errors import ConfigError
 from tiltdem.sweeps import Catalog, load_sweep, parse_sweep, phase_table, run_sweep
 from tiltdem.sweeps.catalog import time_table
-from tiltdem.sweeps.estimate import run_seconds, sweep_seconds
+from tiltdem.sweeps.estimate import human, run_seconds, stage_seconds, sweep_seconds
 from tiltdem.sweeps.keys import key_of_config, run_key
 from tiltdem.sweeps.sweep import WORKER_ENV
 
@@ -535,7 +535,7 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
     re-costed. The progress bar's ETA re-costs a point's pending seeds when one of them finishes, and
     measures the machine's speed against what the finished run's outcome costs."""
     from tiltdem.protocol.initial_states import initial_state_key
-    from tiltdem.sweeps.estimate import REFERENCE, known_outcomes, run_estimates, stage_seconds
+    from tiltdem.sweeps.estimate import REFERENCE, known_outcomes, run_estimates
     from tiltdem.sweeps.sweep import _Eta
 
     seed1, seed2 = RunConfig(scale=3, theta=20.0, seed=1), RunConfig(scale=3, theta=20.0, seed=2)
@@ -563,7 +563,7 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
 
 
 @pytest.mark.unit
-def test_the_dry_run_of_a_resumed_sweep_costs_the_runs_left(tmp_path, capsys):
+def test_the_dry_run_of_a_resumed_sweep_costs_the_runs_left(tmp_path, capsys, monkeypatch):
     """A sweep folder with done runs: the dry-run says how many are done, lists them as done, and
     costs the runs left, the seeds of a point with a done instant avalanche at nothing but its
     stages."""
@@ -574,13 +574,31 @@ def test_the_dry_run_of_a_resumed_sweep_costs_the_runs_left(tmp_path, capsys):
         catalog.add(sweep.runs)
         catalog.mark_done(run_key(done), {"regime": "instant", "n_extractions": 0, "status": "completed"},
                           tmp_path / "sw" / "runs" / run_key(done))
+    slow_calibration(tmp_path, monkeypatch)
+    stages = human(stage_seconds(done))
+    assert stages.endswith("min")  # the stages alone cost minutes at this rate
     assert main(["sweep", str(toml), "--out", str(tmp_path / "sw"), "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert f"1 done in {tmp_path / 'sw'}" in out and f"for the {len(sweep) - 1} left" in out
     assert f"{run_key(done)}  theta=30.0, seed=1  (N0 = 90, fixed, done)" in out
+    seed2 = next(c for c in sweep.runs if c.theta == 30.0 and c.seed == 2)
+    assert f"{run_key(seed2)}  theta=30.0, seed=2  (N0 = 90, fixed, ~{stages})" in out  # its stages alone
 
 
-def test_stages_only_stores_every_point_and_knows_its_instant_avalanches(tmp_path, capsys):
+def slow_calibration(tmp_path, monkeypatch, rate: float = 1e3) -> None:
+    """A calibration of this engine at ``rate`` particle-steps/s, so that the tiny sweeps' estimates
+    are minutes, not fractions of a second that round to 0."""
+    from dataclasses import asdict
+
+    from tiltdem.numerics import engine_fingerprint
+    from tiltdem.sweeps.estimate import Calibration
+
+    path = tmp_path / "slow-calibration.json"
+    path.write_text(json.dumps(asdict(Calibration(rates={90: rate}, machine="slow", date="d", engine=engine_fingerprint()))))
+    monkeypatch.setenv("TILTDEM_CALIBRATION", str(path))
+
+
+def test_stages_only_stores_every_point_and_knows_its_instant_avalanches(tmp_path, capsys, monkeypatch):
     """`tiltdem sweep FILE --stages-only` stores each point's initial state once (its state.json
     with z_0, N_out(0) and r(0)), lists which points avalanche instantly (at 60 deg the pile leaves
     during the stages), runs nothing else, and the dry-run then costs that point's seeds at nothing
@@ -605,8 +623,12 @@ def test_stages_only_stores_every_point_and_knows_its_instant_avalanches(tmp_pat
     assert stored_outcomes(sweep.runs, out / "initial-states") == {initial_state_key(steep): [("instant", 0)]}
     assert main(["sweep", str(toml), "--out", str(out), "--stages-only", "--dry-run"]) == 0
     assert "2 stored, 0 to compute" in capsys.readouterr().out
+    slow_calibration(tmp_path, monkeypatch)  # stages that would cost minutes, so "~0 s" says something
     assert main(["sweep", str(toml), "--out", str(out), "--dry-run"]) == 0
-    assert f"{run_key(steep)}  theta=60.0, seed=1  (N0 = 90, fixed, ~0 s)" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert f"{run_key(steep)}  theta=60.0, seed=1  (N0 = 90, fixed, ~0 s)" in text
+    gentle = next(c for c in sweep.runs if c.theta == 20.0)  # stored, not instant: its extractions cost
+    assert f"{run_key(gentle)}  theta=20.0, seed=1  (N0 = 90, fixed, ~0 s)" not in text
     report = run_sweep(sweep, workers=1, progress=False, log=lambda m: None)
     assert report.done == len(sweep)
     df = Catalog(out).frame()

@@ -163,10 +163,10 @@ def _resumed(sweep) -> tuple[set[str], set[str], dict]:
     from ..sweeps.catalog import Catalog, catalog_path
     from ..sweeps.estimate import catalog_outcomes
     from ..sweeps.runner import INITIAL_STATES
-    from ..sweeps.stages import stored_outcomes
+    from ..sweeps.stages import stored_keys, stored_outcomes
 
     states = Path(sweep.out) / INITIAL_STATES
-    stored = {p.name for p in states.iterdir()} if states.is_dir() else set()
+    stored = stored_keys(states)
     done, outcomes = set(), {}
     if catalog_path(sweep.out).exists():
         with Catalog(sweep.out, create=False) as catalog:
@@ -178,7 +178,7 @@ def _stages_only(sweep, workers: int | None) -> int:
     """``tiltdem sweep FILE --stages-only``: every point's stages stored, and a table of what they left."""
     from ..sweeps.stages import run_stages
 
-    table = run_stages(sweep, workers, log=lambda m: print(m, file=sys.stderr))
+    table, failed = run_stages(sweep, workers, log=lambda m: print(m, file=sys.stderr))
     varied = [k for k in sweep.varied if k != "seed"]
     print("  " + "  ".join(f"{k:>12}" for k in varied) + "      N0      z0  N_out(0)  instant")
     for row in table:
@@ -190,22 +190,23 @@ def _stages_only(sweep, workers: int | None) -> int:
     n_instant = sum(1 for r in table if r["instant"])
     print(f"{len(table)} point(s) with stored stages in {sweep.out}, {n_instant} of them instant avalanches "
           "(every seed's: their runs only read the stored state)")
-    return 0
+    return 1 if failed else 0
 
 
 def _stages_dry_run(sweep) -> int:
     """``tiltdem sweep FILE --stages-only --dry-run``: the points whose stages would be computed, and
     their estimated cost; nothing is computed or written."""
-    from ..protocol.initial_states import STATE, initial_state_key
+    from ..protocol.initial_states import initial_state_key
     from ..sweeps.estimate import human, load_calibration, stage_seconds
     from ..sweeps.runner import INITIAL_STATES
+    from ..sweeps.stages import stored_keys
 
     cal = load_calibration()
     states = Path(sweep.out) / INITIAL_STATES
     points: dict[str, object] = {}
     for cfg in sweep.runs:
         points.setdefault(initial_state_key(cfg), cfg)
-    stored = {k for k in points if (states / k / STATE).exists()}
+    stored = stored_keys(states) & set(points)
     left = [c for k, c in points.items() if k not in stored]
     print(f"sweep {sweep.name}: {len(points)} point(s) ({len(sweep)} runs) -> {states}; {len(stored)} stored, "
           f"{len(left)} to compute, estimated {human(sum(stage_seconds(c, cal) for c in left))} on one core")
@@ -237,7 +238,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print("interrupted: the stored initial states are kept", file=sys.stderr)
             return 130
     if args.dry_run:
-        from ..sweeps.estimate import human, load_calibration, run_seconds, sweep_seconds
+        from ..protocol.initial_states import initial_state_key
+        from ..sweeps.estimate import human, load_calibration, run_seconds, stage_seconds, sweep_seconds
         from ..sweeps.keys import run_key
 
         cal = load_calibration()
@@ -254,14 +256,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
               + progress)
         print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''}; each run's time below "
-              "counts its stages, the total counts them once per point)")
+              "counts its stages unless they are stored, the total counts them once per point)")
         if args.backend == "gpu":
             print("  (--backend gpu: the GPU has no measured rate yet, so these are one CPU core's times; "
                   "benchmarks/bench_gpu.py measures it)")
         for cfg in sweep.runs:
             d = cfg.model_dump()
             protocol = cfg.protocol_label()
-            cost = "done" if run_key(cfg) in done else f"~{human(run_seconds(cfg, cal, outcomes))}"
+            seconds = run_seconds(cfg, cal, outcomes) - (stage_seconds(cfg, cal) if initial_state_key(cfg) in stored else 0.0)
+            cost = "done" if run_key(cfg) in done else f"~{human(seconds)}"
             print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
                   + f"  (N0 = {cfg.n0}, {protocol}, {cost})")
         return 0

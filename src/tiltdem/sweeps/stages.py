@@ -81,6 +81,17 @@ def share_stages(configs: dict, states: Path, log: Callable[[str], None], worker
     return failed
 
 
+def stored_keys(states: Path) -> set[str]:
+    """The keys of the initial states stored in ``states`` (entries with a ``state.json``; a scratch
+    ``.tmp`` folder or a damaged entry holds none)."""
+    from ..protocol.initial_states import STATE
+
+    states = Path(states)
+    if not states.is_dir():
+        return set()
+    return {p.name for p in states.iterdir() if not p.name.startswith(".") and (p / STATE).exists()}
+
+
 def stored_outcomes(configs, states: Path) -> dict[str, list[tuple[str, int]]]:
     """The instant avalanches the stored stages of ``configs``' points hold: initial-state key ->
     [("instant", 0)] for each point whose stored n = 0 row has r(0) above the run's
@@ -124,10 +135,11 @@ def stage_table(configs, states: Path) -> list[dict]:
     return rows
 
 
-def run_stages(sweep, workers: int | None = None, log: Callable[[str], None] = print) -> list[dict]:
+def run_stages(sweep, workers: int | None = None, log: Callable[[str], None] = print) -> tuple[list[dict], int]:
     """Compute and store the initial state of every point of ``sweep`` that has none (in its folder's
-    ``initial-states/``; ``share_stages``), and return ``stage_table`` of its points. No run is
-    started and the catalog is not touched: ``tiltdem sweep`` later starts every seed from them."""
+    ``initial-states/``; ``share_stages``), and return ``stage_table`` of its points and the number of
+    runs whose point's stages failed. No run is started and the catalog is not touched: ``tiltdem
+    sweep`` later starts every seed from them."""
     from ..errors import ConfigError
     from .keys import run_key
     from .runner import INITIAL_STATES
@@ -140,4 +152,4 @@ def run_stages(sweep, workers: int | None = None, log: Callable[[str], None] = p
     failed = share_stages({run_key(c): c for c in sweep.runs}, states, log, workers)
     if failed:
         log(f"{len(failed)} run(s) of points whose stages failed: their sweep runs will compute them again")
-    return stage_table(sweep.runs, states)
+    return stage_table(sweep.runs, states), len(failed)

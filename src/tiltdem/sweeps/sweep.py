@@ -245,8 +245,9 @@ class _Eta:
     def __init__(self, configs: dict, todo, n_workers: int, states: Path | None = None, outcomes=None):
         from ..protocol.initial_states import initial_state_key
         from .estimate import run_estimates
+        from .stages import stored_keys
 
-        stored = {p.name for p in states.iterdir()} if states is not None and states.is_dir() else set()
+        stored = stored_keys(states) if states is not None else set()
         self.configs = configs
         self.outcomes = {k: list(v) for k, v in (outcomes or {}).items()}
         self.est = dict(zip(todo, run_estimates([configs[h] for h in todo], stored=stored, outcomes=self.outcomes)))
