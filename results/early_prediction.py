@@ -15,8 +15,11 @@ z̄_c, so before any typical collapse), three predictions of n_c, all with the p
 * **trend to m**: ln z̄(n) fitted by a straight line over n = 0..m, extrapolated to ln 4.27.
 
 Printed per point: the runs used, the spread of the measured n_c, and each prediction's
-root-mean-square error against the measured n_c (a prediction is useful only if its error is well
-below the spread).
+root-mean-square error against the measured n_c, beside the baseline of knowing nothing of the run:
+the mean n_c of the point's other seeds (leave one out). A prediction is useful only if its error
+is well below that baseline. The initial-state prediction is one number per point, so its error is
+the spread about the mean plus its bias: it cannot beat the baseline by more than the leave-one-out
+penalty (a factor sqrt(k / (k - 1)) for k runs).
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ def collect(runs_csv: Path, sweep: Path, out: Path) -> None:
     for r in cat[(cat.status == "done") & (cat.regime == "triggered")].itertuples():
         table = pd.read_csv(sweep / r.folder / "extractions.csv", usecols=["n", "N_in", "z_mean"])
         rows.append(table.assign(hash=r.hash))
+    if not rows:
+        raise SystemExit(f"{runs_csv}: no done triggered runs, nothing to collect")
     pd.concat(rows)[["hash", "n", "N_in", "z_mean"]].to_csv(out, index=False)
     print(f"wrote {out} ({len(rows)} runs)")
 
@@ -52,13 +57,18 @@ def rms(err) -> float:
 
 def predictions(cat: pd.DataFrame, z: pd.DataFrame) -> list[str]:
     done = cat[(cat.status == "done") & (cat.regime == "triggered")]
-    lines = ["| N0 | θ | m | runs with n_s > m (of) | n_c: mean ± sd | RMS error: initial state | "
-             "eq. 5 from z̄(m) | trend to m |", "|---|---|---|---|---|---|---|---|"]
+    if done.empty:
+        return ["no done triggered runs: nothing to predict"]
+    lines = ["| N0 | θ | m | runs with n_s > m (of) | n_c: mean ± sd | RMS error: the other seeds' mean | "
+             "initial state | eq. 5 from z̄(m) | trend to m |", "|---|---|---|---|---|---|---|---|---|"]
+    missing = 0
     for (n0, theta), g in done.groupby(["N0", "theta"]):
         n0 = int(n0)
         m = max(1, paper_n_c(n0) // 2)
-        use = g[g.n_s > m]
+        use = g[(g.n_s > m) & g.hash.isin(z.hash)]
+        missing += int(((g.n_s > m) & ~g.hash.isin(z.hash)).sum())
         err_init, err_eq5, err_trend = [], [], []
+        err_base = [(use.n_c.sum() - r.n_c) / (len(use) - 1) - r.n_c for r in use.itertuples()] if len(use) > 1 else []
         for r in use.itertuples():
             zr = z[z.hash == r.hash].set_index("n").sort_index()
             z_m = float(zr.z_mean.loc[m])
@@ -68,8 +78,10 @@ def predictions(cat: pd.DataFrame, z: pd.DataFrame) -> list[str]:
             slope, intercept = np.polyfit(early.index.to_numpy(float), np.log(early.z_mean.to_numpy()), 1)
             err_trend.append((math.log(PAPER_ZC) - intercept) / slope - r.n_c if slope < 0 else math.inf)
         spread = f"{use.n_c.mean():.1f} ± {use.n_c.std(ddof=1):.1f}" if len(use) > 1 else "-"
-        lines.append(f"| {n0} | {theta:g} | {m} | {len(use)} ({len(g)}) | {spread} | {rms(err_init):.1f} | "
-                     f"{rms(err_eq5):.1f} | {rms(err_trend):.1f} |")
+        lines.append(f"| {n0} | {theta:g} | {m} | {len(use)} ({len(g)}) | {spread} | {rms(err_base):.1f} | "
+                     f"{rms(err_init):.1f} | {rms(err_eq5):.1f} | {rms(err_trend):.1f} |")
+    if missing:
+        lines.append(f"({missing} run(s) left out: not in the z̄(n) table)")
     return lines
 
 
