@@ -76,20 +76,20 @@ def shipped_runs() -> list[list[RunConfig]]:
 def known_instant(sweeps) -> tuple[dict, int, int]:
     """The instant avalanches the sweeps' folders have stored stages of (``tiltdem sweep FILE
     --stages-only``; ``sweeps.stages.stored_outcomes``, keyed by point): (outcomes, points with
-    stored stages, points in all)."""
+    stored stages, points in all). A stored state serves every sweep with a point of the same stage
+    fields (its key is their hash), so each folder is read for every sweep's points: fig2b's states
+    tell fig2a's and fig6's points too."""
     from tiltdem.protocol.initial_states import initial_state_key
     from tiltdem.sweeps.runner import INITIAL_STATES
+    from tiltdem.sweeps.stages import stored_keys
 
-    outcomes, stored, points = {}, set(), set()
+    runs = [c for sw in sweeps for c in sw.runs]
+    points = {initial_state_key(c) for c in runs}
+    outcomes, stored = {}, set()
     for sw in sweeps:
-        states = (HERE.parent / sw.out) if not Path(sw.out).is_absolute() else Path(sw.out)
-        states = states / INITIAL_STATES
-        outcomes.update(stored_outcomes(sw.runs, states))
-        for c in sw.runs:
-            key = initial_state_key(c)
-            points.add(key)
-            if (states / key).is_dir():
-                stored.add(key)
+        folder = Path(sw.out) if Path(sw.out).is_absolute() else HERE.parent / sw.out
+        outcomes.update(stored_outcomes(runs, folder / INITIAL_STATES))
+        stored |= stored_keys(folder / INITIAL_STATES) & points
     return outcomes, len(stored), len(points)
 
 
