@@ -563,6 +563,20 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
 
 
 @pytest.mark.unit
+def test_runs_estimated_at_nothing_give_no_ratio():
+    """Instant avalanches started from stored stages are estimated at 0 s: the end-of-sweep line and
+    the catalog's table give no measured/estimated ratio for them (it used to divide by zero)."""
+    from tiltdem.sweeps.catalog import time_summary
+
+    df = pd.DataFrame({"hash": ["a", "b"], "status": ["done", "done"], "N0": [846, 846], "regime": ["instant"] * 2,
+                       "estimate": [0.0, 0.0], "wall_time": [1.1, 0.9]})
+    t = time_table(df)
+    assert t["ratio"].isna().all() and t["measured"].sum() == pytest.approx(2.0)
+    line = time_summary(t)
+    assert "estimated 0 s" in line and "measured 2 s" in line and "measured/estimated" not in line
+
+
+@pytest.mark.unit
 def test_the_dry_run_of_a_resumed_sweep_costs_the_runs_left(tmp_path, capsys, monkeypatch):
     """A sweep folder with done runs: the dry-run says how many are done, lists them as done, and
     costs the runs left, the seeds of a point with a done instant avalanche at nothing but its

@@ -360,7 +360,7 @@ def time_table(df):
         return pd.DataFrame(columns=cols)
     g = done.groupby(["N0", "protocol", "regime"], as_index=False, dropna=False).agg(
         runs=("hash", "size"), estimated=("estimate", "sum"), measured=("wall_time", "sum"))
-    g["ratio"] = g["measured"] / g["estimated"]
+    g["ratio"] = (g["measured"] / g["estimated"]).where(g["estimated"] > 0)  # none for runs estimated at 0 s
     return g[cols]
 
 
@@ -372,5 +372,6 @@ def time_summary(t) -> str | None:
     if t.empty:
         return None
     est, meas = float(t["estimated"].sum()), float(t["measured"].sum())
+    ratio = f" (measured/estimated = {meas / est:.2f})" if est > 0 else ""  # e.g. instant runs from stored stages
     return (f"time of the {int(t['runs'].sum())} done run(s) with an estimate: estimated {human(est)}, "
-            f"measured {human(meas)} (measured/estimated = {meas / est:.2f})")
+            f"measured {human(meas)}{ratio}")
