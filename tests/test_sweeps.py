@@ -560,6 +560,9 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
     # the speed factor compares the run's wall with what its outcome would have been estimated at
     # (its stages, computed by itself), not with the a-priori triggered estimate
     assert eta.done_est == pytest.approx(stage_seconds(seed1)) and before[h1] > 5 * eta.done_est
+    # a seed that only read the stored stages (estimated at nothing) leaves the factor alone
+    eta.finished(h2, 1.0, {"regime": "instant", "n_extractions": 0, "initial_state": "stored"})
+    assert eta.done_est == pytest.approx(stage_seconds(seed1)) and eta.done_wall == 10.0
 
 
 @pytest.mark.unit

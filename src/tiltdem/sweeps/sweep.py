@@ -269,7 +269,7 @@ class _Eta:
             estimate = run_seconds(cfg, outcomes={self.point[h]: [(regime, int(n))]})
             if (summary or {}).get("initial_state") is not None:  # started from stored stages
                 estimate -= stage_seconds(cfg)
-        if wall:
+        if wall and estimate >= 1.0:  # a run that only read its stored stages tells nothing of the speed
             self.done_est += estimate
             self.done_wall += wall
         if known:
