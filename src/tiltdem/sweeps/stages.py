@@ -95,22 +95,9 @@ def stored_keys(states: Path) -> set[str]:
 def stored_outcomes(configs, states: Path) -> dict[str, list[tuple[str, int]]]:
     """The instant avalanches the stored stages of ``configs``' points hold: initial-state key ->
     [("instant", 0)] for each point whose stored n = 0 row has r(0) above the run's
-    ``avalanche_threshold`` (``estimate.known_outcomes``' form). Entries stored before the state
-    recorded r(0) tell nothing."""
-    from ..protocol.initial_states import STATE, initial_state_key
-
-    out: dict[str, list[tuple[str, int]]] = {}
-    for cfg in configs:
-        key = initial_state_key(cfg)
-        if key in out:
-            continue
-        try:
-            r0 = json.loads((Path(states) / key / STATE).read_text()).get("r0")
-        except (OSError, ValueError):
-            continue
-        if r0 is not None and r0 > cfg.avalanche_threshold:
-            out[key] = [("instant", 0)]
-    return out
+    ``avalanche_threshold`` (``estimate.known_outcomes``' form; ``stage_table``'s instant rows).
+    Entries stored before the state recorded r(0) tell nothing."""
+    return {row["key"]: [("instant", 0)] for row in stage_table(configs, states) if row["instant"]}
 
 
 def stage_table(configs, states: Path) -> list[dict]:

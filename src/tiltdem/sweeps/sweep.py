@@ -257,24 +257,24 @@ class _Eta:
         self.workers = max(1, n_workers)
 
     def finished(self, h: str, wall: float | None, summary: dict | None = None) -> None:
-        from .estimate import run_seconds, stage_seconds
+        from .estimate import known_outcomes, run_seconds, stage_seconds
 
-        regime, n = (summary or {}).get("regime"), (summary or {}).get("n_extractions")
-        known = regime in ("none", "triggered", "instant") and n is not None and h in self.point
+        summary = summary or {}
+        done = [(self.configs[h], summary.get("regime"), summary.get("n_extractions"))] if h in self.point else []
+        learnt = known_outcomes(done)  # {its point: [its outcome]}, or nothing of an unknown regime
         estimate = self.est.pop(h, 0.0)
-        if known:  # what this run would have been estimated at had its outcome been known: the
+        if learnt:  # what this run would have been estimated at had its outcome been known: the
             # factor then measures the machine, not the regime (an instant run estimated as a
             # triggered one would otherwise make every other run look 100x cheaper)
             cfg = self.configs[h]
-            estimate = run_seconds(cfg, outcomes={self.point[h]: [(regime, int(n))]})
-            if (summary or {}).get("initial_state") is not None:  # started from stored stages
+            estimate = run_seconds(cfg, outcomes=learnt)
+            if summary.get("initial_state") is not None:  # started from stored stages
                 estimate -= stage_seconds(cfg)
         if wall and estimate >= 1.0:  # a run that only read its stored stages tells nothing of the speed
             self.done_est += estimate
             self.done_wall += wall
-        if known:
-            key = self.point[h]
-            self.outcomes.setdefault(key, []).append((regime, int(n)))
+        for key, outcome in learnt.items():
+            self.outcomes.setdefault(key, []).extend(outcome)
             for other in self.est:  # its point's pending seeds start from the stored stages
                 if self.point.get(other) == key:
                     cfg = self.configs[other]
