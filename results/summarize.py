@@ -18,12 +18,11 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from tiltdem.model import PAPER_ZC, PAPER_ZC_MAX, PAPER_ZC_MIN, n_c_predicted, phi_c  # noqa: E402
+from tiltdem.model import PAPER_ZC, PAPER_ZC_MAX, PAPER_ZC_MIN, Estimate, n_c_predicted, phi_c  # noqa: E402
 
 # two-sided 95 % Student t quantiles by degrees of freedom (scipy is not a dependency)
 T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
@@ -39,22 +38,20 @@ def t95(dof: int) -> float:
 
 def mean_sd(values, digits: int = 3) -> str:
     """"mean ± standard deviation" (ddof = 1) of the finite values, ``digits`` decimals; "-" if none."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
+    e = Estimate.of(values)
+    if e.count == 0:
         return "-"
-    if v.size == 1:
-        return f"{v[0]:.{digits}f}"
-    return f"{v.mean():.{digits}f} ± {v.std(ddof=1):.{digits}f}"
+    if e.count == 1:
+        return f"{e.mean:.{digits}f}"
+    return f"{e.mean:.{digits}f} ± {e.std:.{digits}f}"
 
 
 def mean_ci(values) -> tuple[float, float, int]:
-    """Mean, half-width of its 95 % confidence interval, count."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size < 2:
-        return (float(v.mean()) if v.size else math.nan), math.nan, int(v.size)
-    return float(v.mean()), t95(v.size - 1) * float(v.std(ddof=1)) / math.sqrt(v.size), int(v.size)
+    """Mean, half-width of its 95 % confidence interval, count (of the finite values)."""
+    e = Estimate.of(values)
+    if e.count < 2:
+        return e.mean, math.nan, e.count
+    return e.mean, t95(e.count - 1) * e.std / math.sqrt(e.count), e.count
 
 
 def point_table(df: pd.DataFrame, by: list[str]) -> list[str]:
