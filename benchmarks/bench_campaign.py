@@ -68,11 +68,6 @@ def shipped_sweeps():
     return [load_sweep(f) for f in files if not Path(f).stem.startswith(("quick", "fig2b-small"))]
 
 
-def shipped_runs() -> list[list[RunConfig]]:
-    """The runs of ``shipped_sweeps``, one list per file."""
-    return [sw.runs for sw in shipped_sweeps()]
-
-
 def known_instant(sweeps) -> tuple[dict, int, int]:
     """The instant avalanches the sweeps' folders have stored stages of (``tiltdem sweep FILE
     --stages-only``; ``sweeps.stages.stored_outcomes``, keyed by point): (outcomes, points with
@@ -191,7 +186,8 @@ def emit(lines: list[str], out: str | None) -> int:
 def extrapolate(cal: Calibration) -> list[str]:
     """The shipped campaign's one-core hours with ``cal``, lever by lever (report lines)."""
     lines = []
-    sweeps = shipped_runs()
+    shipped = shipped_sweeps()
+    sweeps = [sw.runs for sw in shipped]  # the runs, one list per file
     everything = [c for runs in sweeps for c in runs]
     old = sum(run_seconds(as_old(c), cal) for c in everything) / 3600
     shared = sum(sweep_seconds([as_old(c) for c in runs], cal) for runs in sweeps) / 3600
@@ -217,7 +213,7 @@ def extrapolate(cal: Calibration) -> list[str]:
     share = sum(run_seconds(c, cal) for c in no_av) / 3600  # as loaded: the sweep defaults
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
-    instant, n_stored, n_points = known_instant(shipped_sweeps())
+    instant, n_stored, n_points = known_instant(shipped)
     if n_stored:
         known = sum(sweep_seconds(runs, cal, outcomes=instant) for runs in sweeps) / 3600
         known_adaptive = sum(sweep_seconds([with_fields(c, sleeping=False) for c in runs], cal, outcomes=instant)

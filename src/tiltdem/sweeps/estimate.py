@@ -298,7 +298,7 @@ def run_seconds(cfg: RunConfig, calibration: Calibration | None = None, outcomes
     from ..protocol.initial_states import initial_state_key
 
     cal = calibration or load_calibration()
-    known = (outcomes or {}).get(initial_state_key(cfg)) if outcomes else None
+    known = outcomes.get(initial_state_key(cfg)) if outcomes else None
     if known:
         return sum(run_particle_steps(cfg, o) for o in known) / len(known) / cal.rate(cfg.n0)
     return run_particle_steps(cfg) / cal.rate(cfg.n0)
