@@ -17,7 +17,8 @@ From the sample: the measured one-core rate per N0 (particle-steps per wall seco
 runs) becomes a ``sweeps.estimate.Calibration``, with which the shipped sweeps' runs are costed
 (``sweeps.estimate``: stages, the interval's simulated length, the number of extractions by regime),
 one lever at a time: old; + shared initial states; + the adaptive interval; + sleeping spheres
-(``sweeps.estimate.SLEEPING_WALL``, from the equivalence study's whole runs). The sample's own
+(``sweeps.estimate.SLEEPING_WALL``, from the equivalence study's whole runs); + runs shared between
+sweep folders (``sweeps.reuse``: a run that several files ask for is run once, a point's stages once). The sample's own
 measured times are printed beside their estimates, so the calibration can be judged.
 """
 
@@ -39,6 +40,7 @@ sys.path.insert(0, str(HERE.parent / "src"))
 from tiltdem.config import RunConfig  # noqa: E402
 from tiltdem.model import PAPER_LOWER_CRITICAL_ANGLE  # noqa: E402
 from tiltdem.sweeps.estimate import SLEEPING_WALL, SLEEPING_WALL_NO_AVALANCHE, Calibration, human, run_seconds, sweep_seconds  # noqa: E402
+from tiltdem.sweeps.keys import run_key  # noqa: E402
 from tiltdem.sweeps.spec import SWEEP_DEFAULTS, load_sweep  # noqa: E402
 from tiltdem.sweeps.stages import stored_outcomes  # noqa: E402
 
@@ -205,23 +207,31 @@ def extrapolate(cal: Calibration) -> list[str]:
     lines.append(f"| + the adaptive interval | {adaptive:.1f} | {shared / adaptive:.2f}x | {old / adaptive:.2f}x |")
     lines.append(f"| + sleeping spheres (the sweep defaults) | {sleeping:.1f} | {adaptive / sleeping:.2f}x | "
                  f"{old / sleeping:.2f}x |")
+    # sweeps.reuse: a run that several files ask for is run once, and a point's stages computed once
+    distinct = list({run_key(c): c for c in everything}.values())
+    shared_runs = sweep_seconds(distinct, cal) / 3600
+    lines.append(f"| + runs shared between sweep folders ({len(everything) - len(distinct)} of the {len(everything)} "
+                 f"runs are another file's too) | {shared_runs:.1f} | {sleeping / shared_runs:.2f}x | "
+                 f"{old / shared_runs:.2f}x |")
     lines.append("")
-    verdict = "met" if sleeping <= BAR_HOURS else "not met"
-    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The sweep defaults give {sleeping:.1f} h: the bar is {verdict} "
-                 f"(the adaptive interval alone {adaptive:.1f} h).")
-    no_av = [c for c in everything if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
+    verdict = "met" if shared_runs <= BAR_HOURS else "not met"
+    lines.append(f"Bar: {BAR_HOURS:g} one-core hours. The sweep defaults give {shared_runs:.1f} h: the bar is {verdict} "
+                 f"({sleeping:.1f} h with every file's runs made in its own folder; the adaptive interval alone "
+                 f"{adaptive:.1f} h).")
+    no_av = [c for c in distinct if c.theta < PAPER_LOWER_CRITICAL_ANGLE]
     share = sum(run_seconds(c, cal) for c in no_av) / 3600  # as loaded: the sweep defaults
     lines.append(f"Of the new total, the {len(no_av)} runs expected not to avalanche (theta < "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg: every sphere extracted) are {share:.1f} h, their stages included.")
     instant, n_stored, n_points = known_instant(shipped)
     if n_stored:
-        known = sum(sweep_seconds(runs, cal, outcomes=instant) for runs in sweeps) / 3600
-        known_adaptive = sum(sweep_seconds([with_fields(c, sleeping=False) for c in runs], cal, outcomes=instant)
-                             for runs in sweeps) / 3600
+        known = sweep_seconds(distinct, cal, outcomes=instant) / 3600
+        known_adaptive = sweep_seconds([with_fields(c, sleeping=False) for c in distinct], cal, outcomes=instant) / 3600
+        apart = sum(sweep_seconds(runs, cal, outcomes=instant) for runs in sweeps) / 3600
         lines.append(f"Knowing the instant points: the stages of {n_stored} of the campaign's {n_points} points are "
                      f"stored in the sweep folders (`tiltdem sweep FILE --stages-only`), {len(instant)} of them "
-                     f"instant avalanches, whose runs cost only their stages: the sweep defaults {known:.1f} h, the "
-                     f"adaptive interval alone {known_adaptive:.1f} h.")
+                     f"instant avalanches, whose runs cost only their stages: the sweep defaults {known:.1f} h "
+                     f"({apart:.1f} h with every file's runs made in its own folder), the adaptive interval alone "
+                     f"{known_adaptive:.1f} h.")
     lines.append(f"Sleeping is costed with sweeps.estimate.SLEEPING_WALL = {SLEEPING_WALL} and, below "
                  f"{PAPER_LOWER_CRITICAL_ANGLE:g} deg, SLEEPING_WALL_NO_AVALANCHE = {SLEEPING_WALL_NO_AVALANCHE} "
                  "(whole runs; short sample runs, whose intervals are mostly the ringing every extraction wakes, gain less).")

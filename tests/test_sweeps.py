@@ -465,6 +465,70 @@ def test_a_sweep_that_only_changes_threads_finds_its_finished_runs(reference, tm
     assert sorted(Catalog(folder).frame()["hash"]) == sorted(table(reference["folder"])["hash"])
 
 
+def _never(*args, **kwargs):
+    raise AssertionError("a run was submitted that another sweep folder had done")
+
+
+def test_a_sweep_copies_the_runs_another_sweep_folder_has_done(reference, client, tmp_path, capsys):
+    """Sweep folders side by side: a sweep whose runs another folder has done (same config and seed,
+    done under this engine) copies them instead of running them; the copies are the runs (summary,
+    run.h5, extractions.csv), their summary and catalog row say where they came from, and a run done
+    under another engine is not copied. --no-reuse and a refused --reuse folder, in the dry-run."""
+    import shutil
+
+    from tiltdem.sweeps.reuse import copy_states, find_runs
+
+    source = tmp_path / "a"
+    shutil.copytree(reference["folder"], source)
+    (source / "catalog.lock").unlink()
+    toml = tiny_toml(tmp_path / "b.toml", name="b", seeds=[1, 2])
+    wanted = {run_key(c): c for c in load_sweep(toml).runs}
+    assert len(wanted) == 4 and set(wanted) <= set(Catalog(source).hashes(status="done"))
+    # the dry-run says which runs it would copy, and costs none of them
+    assert main(["sweep", str(toml), "--out", str(tmp_path / "b"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "4 done in other sweep folders (copied, not run" in out and "none left to run" in out
+    assert main(["sweep", str(toml), "--out", str(tmp_path / "b"), "--dry-run", "--no-reuse"]) == 0
+    assert "copied" not in capsys.readouterr().out
+    assert main(["sweep", str(toml), "--out", str(tmp_path / "b"), "--dry-run", "--reuse", str(tmp_path)]) == 2
+    assert "not a sweep folder" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()  # a dry-run writes nothing
+    # a run done under another engine is not the run this build would make
+    other = next(iter(wanted))
+    summary_file = source / "runs" / other / "summary.json"
+    summary = json.loads(summary_file.read_text())
+    summary_file.write_text(json.dumps({**summary, "engine": "0" * 12}))
+    assert other not in find_runs(wanted, [source])
+    summary_file.write_text(json.dumps(summary))
+    r = run_sweep(toml, out=tmp_path / "b", progress=False, log=lambda m: None, task=_never)
+    assert (r.total, r.reused, r.submitted, r.skipped) == (4, 4, 0, 0)
+    copied, original = Catalog(tmp_path / "b").frame(), Catalog(source).frame()
+    for row in copied.to_dict("records"):
+        src = source / "runs" / row["hash"]
+        assert row["status"] == "done" and row["worker"] == "reused" and row["reused_from"] == str(src.resolve())
+        run = tmp_path / "b" / row["folder"]
+        assert json.loads((run / "summary.json").read_text()) == {**json.loads((src / "summary.json").read_text()),
+                                                                   "reused_from": str(src.resolve())}
+        for name in ("run.h5", "extractions.csv"):
+            assert (run / name).read_bytes() == (src / name).read_bytes(), name
+        same = original[original["hash"] == row["hash"]].iloc[0]
+        for key in ("n_c", "z_c", "z0", "r_m", "regime", "n_extractions", "steps"):
+            assert same[key] == row[key] or (pd.isna(same[key]) and pd.isna(row[key])), key
+    # again: nothing to do; without reuse the same sweep into a new folder would run its runs
+    assert run_sweep(toml, out=tmp_path / "b", progress=False, log=lambda m: None, task=_never).skipped == 4
+    r = run_sweep(toml, out=tmp_path / "c", progress=False, log=lambda m: None, task=_never, reuse=False,
+                  client=client)
+    assert (r.reused, r.submitted, r.failed) == (0, 4, 4)
+    assert "another sweep folder had done" in Catalog(tmp_path / "c").frame()["error"].iloc[0]
+    # the initial states a sweep lacks are copied from the others
+    states = tmp_path / "d" / "initial-states"
+    keys = {p.name for p in (source / "initial-states").iterdir()}
+    assert copy_states(keys, [source], states) == len(keys) == len(THETAS)
+    for key in keys:
+        assert (states / key / "checkpoint.npz").read_bytes() == (source / "initial-states" / key / "checkpoint.npz").read_bytes()
+    assert copy_states(keys, [source], states) == 0  # stored already
+
+
 @pytest.mark.unit
 def test_an_older_catalog_gets_the_new_columns(tmp_path):
     """A catalog written before stopped_by (and the largest migration, the resume count) existed opens

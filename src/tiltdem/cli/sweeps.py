@@ -57,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "NVIDIA GPU (pip install \".[gpu]\"; the adaptive interval without sleeping spheres)")
     s.add_argument("--replicas", type=_positive_int("replicas"), default=None,
                    help="gpu: runs stepped together (default 256)")
+    s.add_argument("--reuse", action="append", default=None, metavar="FOLDER",
+                   help="copy the runs (and initial states) that this sweep folder has done under this engine "
+                        "instead of running them; repeatable (default: every other sweep folder beside --out)")
+    s.add_argument("--no-reuse", action="store_true", help="run every run here, copying none from other sweep folders")
     s.add_argument("--dry-run", action="store_true", help="validate and list the runs; run nothing")
     s.add_argument("--stages-only", action="store_true",
                    help="compute and store every point's initial state (settle, shake, rest; --workers "
@@ -174,10 +178,17 @@ def _resumed(sweep) -> tuple[set[str], set[str], dict]:
     return done, stored, {**outcomes, **stored_outcomes(sweep.runs, states)}
 
 
-def _stages_only(sweep, workers: int | None) -> int:
-    """``tiltdem sweep FILE --stages-only``: every point's stages stored, and a table of what they left."""
+def _stages_only(sweep, workers: int | None, sources: list[Path]) -> int:
+    """``tiltdem sweep FILE --stages-only``: every point's stages stored (those that the ``sources``
+    have stored are copied), and a table of what they left."""
+    from ..protocol.initial_states import initial_state_key
+    from ..sweeps.reuse import copy_states
+    from ..sweeps.runner import INITIAL_STATES
     from ..sweeps.stages import run_stages
 
+    copied = copy_states({initial_state_key(c) for c in sweep.runs}, sources, Path(sweep.out) / INITIAL_STATES)
+    if copied:
+        print(f"reuse: {copied} initial state(s) copied from other sweep folders", file=sys.stderr)
     table, failed = run_stages(sweep, workers, log=lambda m: print(m, file=sys.stderr))
     varied = [k for k in sweep.varied if k != "seed"]
     print("  " + "  ".join(f"{k:>12}" for k in varied) + "      N0      z0  N_out(0)  instant")
@@ -227,11 +238,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         sweep = load_sweep(args.sweep, out=args.out, backend=args.backend)
     except ConfigError as exc:
         return fail(str(exc))
+    from ..sweeps.reuse import reuse_sources
+
+    if args.no_reuse and args.reuse:
+        return fail("--reuse and --no-reuse: give one of them")
+    reuse = False if args.no_reuse else (args.reuse or True)
+    for folder in args.reuse or []:
+        if not (Path(folder) / "catalog.sqlite").is_file():
+            return fail(f"--reuse {folder}: not a sweep folder (no catalog.sqlite in it)")
+    sources = reuse_sources(Path(sweep.out), reuse)
     if args.stages_only:
         if args.dry_run:
             return _stages_dry_run(sweep)
         try:
-            return _stages_only(sweep, args.workers)
+            return _stages_only(sweep, args.workers, sources)
         except ConfigError as exc:
             return fail(str(exc))
         except KeyboardInterrupt:
@@ -241,16 +261,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from ..protocol.initial_states import initial_state_key
         from ..sweeps.estimate import human, load_calibration, run_seconds, stage_seconds, sweep_seconds
         from ..sweeps.keys import run_key
+        from ..sweeps.reuse import find_runs
 
         cal = load_calibration()
+        from ..sweeps.runner import INITIAL_STATES
+        from ..sweeps.stages import stored_keys, stored_outcomes
+
         done, stored, outcomes = _resumed(sweep)
-        left = [c for c in sweep.runs if run_key(c) not in done]
+        reusable = find_runs({run_key(c) for c in sweep.runs} - done, sources, args.backend)
+        for source in sources:  # their stored states would be copied too, and tell the instant points
+            stored = stored | stored_keys(source / INITIAL_STATES)
+            outcomes = {**stored_outcomes(sweep.runs, source / INITIAL_STATES), **outcomes}
+        left = [c for c in sweep.runs if run_key(c) not in done and run_key(c) not in reusable]
         cost = human(sweep_seconds(left, cal, stored, outcomes))
+        copies = (f"{len(reusable)} done in other sweep folders (copied, not run: "
+                  f"{', '.join(sorted({str(src) for src, _ in reusable.values()}))}), ") if reusable else ""
         if not left:
-            progress = f"all done in {sweep.out}"
+            progress = f"all done in {sweep.out}" if not reusable else copies + "none left to run"
         elif len(left) < len(sweep):
-            progress = (f"{len(sweep) - len(left)} done in {sweep.out}, estimated {cost} on one core for the "
-                        f"{len(left)} left (points with done runs costed by what those did)")
+            here = f"{len(sweep) - len(left) - len(reusable)} done in {sweep.out}, " if done else ""
+            progress = (f"{here}{copies}estimated {cost} on one core for the {len(left)} left (points with done "
+                        "runs costed by what those did)")
         else:
             progress = f"estimated {cost} on one core"
         print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
@@ -264,13 +295,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             d = cfg.model_dump()
             protocol = cfg.protocol_label()
             seconds = run_seconds(cfg, cal, outcomes) - (stage_seconds(cfg, cal) if initial_state_key(cfg) in stored else 0.0)
-            cost = "done" if run_key(cfg) in done else f"~{human(seconds)}"
+            if run_key(cfg) in done:
+                cost = "done"
+            elif run_key(cfg) in reusable:
+                cost = f"done in {reusable[run_key(cfg)][0]}: copied"
+            else:
+                cost = f"~{human(seconds)}"
             print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
                   + f"  (N0 = {cfg.n0}, {protocol}, {cost})")
         return 0
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
-                           progress=not args.quiet, order=args.order, backend=args.backend, replicas=args.replicas)
+                           progress=not args.quiet, order=args.order, backend=args.backend, replicas=args.replicas,
+                           reuse=sources)
     except ConfigError as exc:
         return fail(str(exc))
     except KeyboardInterrupt:
@@ -278,7 +315,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 130
     c = report.counts
     print(f"sweep done in {report.elapsed:.1f} s: {report.done} run(s) finished now, {report.skipped} were already "
-          f"done, {report.failed} failed; catalog: {c.get('done', 0)} done, {c.get('failed', 0)} failed, "
+          f"done, " + (f"{report.reused} copied from other sweep folders, " if report.reused else "")
+          + f"{report.failed} failed; catalog: {c.get('done', 0)} done, {c.get('failed', 0)} failed, "
           f"{c.get('pending', 0)} pending -> {report.catalog}")
     if report.times:
         print(report.times)

@@ -15,7 +15,9 @@
 * the summary fields of a finished run: ``N0``, ``z0``, ``z_settle``, ``N_out0``, ``n_c``, ``n_s``,
   ``z_c``, ``r_m``, ``n_at_r_m``, ``N_out_at_r_m``, ``regime`` (NULL: undecided), ``stopped_by``,
   ``n_extractions``, ``steps``, ``sim_time``, ``wall_time``, ``compile_time``, ``version``, ``engine``,
-  ``resumes`` (how many times the run continued an interrupted attempt's checkpoint), and
+  ``resumes`` (how many times the run continued an interrupted attempt's checkpoint),
+  ``reused_from`` (the run folder of another sweep it was copied from, ``sweeps.reuse``; its
+  ``worker`` is then ``reused``), and
   ``summary`` (the whole summary.json). A catalog of an older tiltdem gets the new columns on opening,
   filled from its runs' stored summaries (NULL where they lack the field).
 
@@ -44,7 +46,8 @@ RESULT_COLUMNS = {"N0": "INTEGER", "z0": "REAL", "z_settle": "REAL", "N_out0": "
                   "n_s": "INTEGER", "z_c": "REAL", "r_m": "REAL", "n_at_r_m": "INTEGER", "N_out_at_r_m": "INTEGER",
                   "regime": "TEXT", "stopped_by": "TEXT", "n_extractions": "INTEGER", "steps": "INTEGER",
                   "sim_time": "REAL", "wall_time": "REAL", "compile_time": "REAL", "version": "TEXT",
-                  "engine": "TEXT", "initial_state": "TEXT", "resumes": "INTEGER", "backend": "TEXT"}
+                  "engine": "TEXT", "initial_state": "TEXT", "resumes": "INTEGER", "backend": "TEXT",
+                  "reused_from": "TEXT"}
 BOOKKEEPING = {"hash": "TEXT PRIMARY KEY", "config_hash": "TEXT", "status": "TEXT NOT NULL",
                "attempts": "INTEGER NOT NULL DEFAULT 0", "error": "TEXT", "folder": "TEXT", "worker": "TEXT",
                "submitted": "REAL", "started": "REAL", "finished": "REAL", "estimate": "REAL"}

@@ -47,6 +47,7 @@ class SweepReport:
     failed: int = 0  # failed for good in this call
     retried: int = 0
     skipped: int = 0  # already done before this call
+    reused: int = 0  # copied by this call from another sweep folder (sweeps.reuse)
     interrupted: bool = False
     dashboard: str | None = None
     elapsed: float = 0.0
@@ -144,7 +145,8 @@ def _error_text(exc: BaseException) -> str:
 def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers: int | None = None,
               scheduler: str | None = None, client=None, retry_failed: bool = False, progress: bool = True,
               log: Callable[[str], None] | None = None, task: Callable[..., dict[str, Any]] | None = None,
-              order: str = "cheap", backend: str = "cpu", replicas: int | None = None) -> SweepReport:
+              order: str = "cheap", backend: str = "cpu", replicas: int | None = None,
+              reuse: bool | list[str | Path] = True) -> SweepReport:
     """Run (or resume) a sweep; return a SweepReport. See the module docstring.
 
     ``backend``: ``cpu`` runs on Dask, ``gpu`` as ensembles of ``replicas`` runs on the GPU
@@ -153,7 +155,9 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
     ``order``: ``cheap`` runs the runs of smallest estimated cost first (the most results soonest,
     and the most to show if the sweep is stopped), ``long`` the largest first (the shortest total
     on many workers), ``file`` in the sweep file's order. ``task`` replaces the worker function
-    (``execute_run``), e.g. for tests and benchmarks."""
+    (``execute_run``), e.g. for tests and benchmarks. ``reuse``: where done runs and initial states
+    are copied from instead of computed (``sweeps.reuse``): True, the other sweep folders beside
+    this one; False, nowhere; a list, those folders."""
     t0 = time.perf_counter()
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep, out=out, backend=backend)
@@ -189,6 +193,10 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
                 f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo, "
                 f"{fixed['partials_kept']} partial run folder(s) kept to resume")
         wanted = {run_key(c): c for c in sweep.runs}
+        from .reuse import reuse_into, reuse_sources
+
+        pending = [h for h in wanted if catalog.row(h)["status"] == "pending"]
+        n_reused = reuse_into(catalog, runs_dir, wanted, pending, reuse_sources(folder, reuse), backend, log)
         status = {h: catalog.row(h) for h in wanted}
         from .estimate import catalog_outcomes
         from .stages import stored_outcomes
@@ -196,11 +204,12 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         # what done runs and stored stages (instant avalanches) tell of each point: the costs of its other runs
         outcomes = {**catalog_outcomes(catalog), **stored_outcomes(sweep.runs, folder / INITIAL_STATES)}
         todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order, outcomes)
-        report = SweepReport(folder=folder, total=len(wanted))
-        report.skipped = sum(1 for h in wanted if status[h]["status"] == "done")
+        report = SweepReport(folder=folder, total=len(wanted), reused=n_reused)
+        report.skipped = sum(1 for h in wanted if status[h]["status"] == "done") - n_reused
         n_failed_before = sum(1 for h in wanted if status[h]["status"] == "failed")
-        log(f"sweep {sweep.name}: {len(wanted)} runs, {report.skipped} done, {n_failed_before} failed, "
-            f"{len(todo)} to run -> {folder}")
+        log(f"sweep {sweep.name}: {len(wanted)} runs, {report.skipped} done"
+            + (f", {n_reused} copied from other sweep folders" if n_reused else "")
+            + f", {n_failed_before} failed, {len(todo)} to run -> {folder}")
         others = sum(1 for h in catalog.hashes(status="done") if h not in wanted)
         if others:
             log(f"catalog: {others} done run(s) this sweep file does not ask for (another file's, or made under "
