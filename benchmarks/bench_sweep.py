@@ -64,7 +64,7 @@ def main() -> None:
     n = len(sweep)
     print(f"{n} runs: scale 1 (90 spheres), theta 20/25 deg, {args.extractions} extractions {args.interval:g} s apart; "
           f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    quiet = {"progress": False, "log": lambda m: None}
+    quiet = {"progress": False, "log": lambda m: None, "reuse": False}  # each folder runs its own runs (no copies)
     rows = []
 
     warm_task()  # Numba into this process

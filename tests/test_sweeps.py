@@ -516,6 +516,21 @@ def test_a_sweep_copies_the_runs_another_sweep_folder_has_done(reference, client
             assert same[key] == row[key] or (pd.isna(same[key]) and pd.isna(row[key])), key
     # again: nothing to do; without reuse the same sweep into a new folder would run its runs
     assert run_sweep(toml, out=tmp_path / "b", progress=False, log=lambda m: None, task=_never).skipped == 4
+    # a copy of a copy keeps where the run was made; a half-made copy (a killed sweep's) and an
+    # unfinished run folder in the way are cleared, and a run done under another engine is run here
+    first = next(iter(wanted))
+    summary_file.write_text(json.dumps({**summary, "engine": "0" * 12}))
+    (tmp_path / "e" / "runs" / f".{first}.reuse-dead").mkdir(parents=True)
+    (tmp_path / "e" / "runs" / first).mkdir()
+    r = run_sweep(toml, out=tmp_path / "e", progress=False, log=lambda m: None, client=client, task=_never,
+                  reuse=[tmp_path / "b"])
+    assert (r.reused, r.submitted) == (4, 0) and not list((tmp_path / "e" / "runs").glob(".*"))
+    assert {json.loads((tmp_path / "e" / "runs" / h / "summary.json").read_text())["reused_from"]
+            for h in wanted} == {str((source / "runs" / h).resolve()) for h in wanted}
+    r = run_sweep(toml, out=tmp_path / "f", progress=False, log=lambda m: None, client=client, task=_never,
+                  reuse=[source])
+    assert (r.reused, r.submitted, r.failed) == (3, 1, 1)  # the run of the other engine
+    summary_file.write_text(json.dumps(summary))
     r = run_sweep(toml, out=tmp_path / "c", progress=False, log=lambda m: None, task=_never, reuse=False,
                   client=client)
     assert (r.reused, r.submitted, r.failed) == (0, 4, 4)
@@ -527,6 +542,10 @@ def test_a_sweep_copies_the_runs_another_sweep_folder_has_done(reference, client
     for key in keys:
         assert (states / key / "checkpoint.npz").read_bytes() == (source / "initial-states" / key / "checkpoint.npz").read_bytes()
     assert copy_states(keys, [source], states) == 0  # stored already
+    # a folder of stored stages alone (--stages-only leaves no catalog) is a source of states
+    assert main(["sweep", str(toml), "--out", str(tmp_path / "g"), "--stages-only", "--dry-run",
+                 "--reuse", str(tmp_path / "d")]) == 0
+    assert f"{len(keys)} to copy from other sweep folders, 0 to compute" in capsys.readouterr().out
 
 
 @pytest.mark.unit

@@ -204,11 +204,12 @@ def _stages_only(sweep, workers: int | None, sources: list[Path]) -> int:
     return 1 if failed else 0
 
 
-def _stages_dry_run(sweep) -> int:
-    """``tiltdem sweep FILE --stages-only --dry-run``: the points whose stages would be computed, and
-    their estimated cost; nothing is computed or written."""
+def _stages_dry_run(sweep, sources: list[Path]) -> int:
+    """``tiltdem sweep FILE --stages-only --dry-run``: the points whose stages would be computed (or
+    copied from the ``sources``), and their estimated cost; nothing is computed or written."""
     from ..protocol.initial_states import initial_state_key
     from ..sweeps.estimate import human, load_calibration, stage_seconds
+    from ..sweeps.reuse import stored_in
     from ..sweeps.runner import INITIAL_STATES
     from ..sweeps.stages import stored_keys
 
@@ -218,15 +219,70 @@ def _stages_dry_run(sweep) -> int:
     for cfg in sweep.runs:
         points.setdefault(initial_state_key(cfg), cfg)
     stored = stored_keys(states) & set(points)
-    left = [c for k, c in points.items() if k not in stored]
+    copied = (stored_in(sources) & set(points)) - stored
+    left = [c for k, c in points.items() if k not in stored and k not in copied]
     print(f"sweep {sweep.name}: {len(points)} point(s) ({len(sweep)} runs) -> {states}; {len(stored)} stored, "
-          f"{len(left)} to compute, estimated {human(sum(stage_seconds(c, cal) for c in left))} on one core")
+          + (f"{len(copied)} to copy from other sweep folders, " if copied else "")
+          + f"{len(left)} to compute, estimated {human(sum(stage_seconds(c, cal) for c in left))} on one core")
     print(f"  ({cal.describe()})")
     varied = [k for k in sweep.varied if k != "seed"]
     for key, cfg in points.items():
         d = cfg.model_dump()
-        cost = "stored" if key in stored else f"~{human(stage_seconds(cfg, cal))}"
+        cost = "stored" if key in stored else "copied" if key in copied else f"~{human(stage_seconds(cfg, cal))}"
         print(f"  {key}  " + ", ".join(f"{k}={d[k]}" for k in varied) + f"  (N0 = {cfg.n0}, {cost})")
+    return 0
+
+
+def _dry_run(sweep, backend: str, sources: list[Path]) -> int:
+    """``tiltdem sweep FILE --dry-run``: every run listed with its estimated cost (done here, copied
+    from another sweep folder, or to run), and the total; nothing is computed or written."""
+    from ..protocol.initial_states import initial_state_key
+    from ..sweeps.estimate import human, known_outcomes, load_calibration, run_seconds, stage_seconds, sweep_seconds
+    from ..sweeps.keys import run_key
+    from ..sweeps.reuse import find_runs, stored_in
+    from ..sweeps.runner import INITIAL_STATES
+    from ..sweeps.stages import stored_outcomes
+
+    cal = load_calibration()
+    done, stored, outcomes = _resumed(sweep)
+    configs = {run_key(c): c for c in sweep.runs}
+    reusable = find_runs(set(configs) - done, sources, backend)
+    stored = stored | stored_in(sources)  # the sources' states would be copied, and tell their instant points
+    for source in sources:
+        outcomes = {**stored_outcomes(sweep.runs, source / INITIAL_STATES), **outcomes}
+    copied = known_outcomes([(configs[h], s.get("regime"), s.get("n_extractions")) for h, (_, _, s) in reusable.items()])
+    for point, found in copied.items():  # what the copied runs did costs the other seeds of their points
+        outcomes = {**outcomes, point: [*outcomes.get(point, []), *found]}
+    left = [c for c in sweep.runs if run_key(c) not in done and run_key(c) not in reusable]
+    cost = human(sweep_seconds(left, cal, stored, outcomes))
+    copies = (f"{len(reusable)} done in other sweep folders (copied, not run: "
+              f"{', '.join(sorted({str(src) for src, _, _ in reusable.values()}))}), ") if reusable else ""
+    if not left:
+        progress = f"all done in {sweep.out}" if not reusable else copies + "none left to run"
+    elif len(left) < len(sweep):
+        here = f"{len(done & set(configs))} done in {sweep.out}, " if done & set(configs) else ""
+        progress = (f"{here}{copies}estimated {cost} on one core for the {len(left)} left (points with done "
+                    "runs costed by what those did)")
+    else:
+        progress = f"estimated {cost} on one core"
+    print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
+          + progress)
+    print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''}; each run's time below "
+          "counts its stages unless they are stored, the total counts them once per point)")
+    if backend == "gpu":
+        print("  (--backend gpu: the GPU has no measured rate yet, so these are one CPU core's times; "
+              "benchmarks/bench_gpu.py measures it)")
+    for h, cfg in configs.items():
+        d = cfg.model_dump()
+        if h in done:
+            cost = "done"
+        elif h in reusable:
+            cost = f"done in {reusable[h][0]}: copied"
+        else:
+            stages = stage_seconds(cfg, cal) if initial_state_key(cfg) in stored else 0.0
+            cost = f"~{human(run_seconds(cfg, cal, outcomes) - stages)}"
+        print(f"  {h}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied) + f"  (N0 = {cfg.n0}, {cfg.protocol_label()}, "
+              f"{cost})")
     return 0
 
 
@@ -238,18 +294,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         sweep = load_sweep(args.sweep, out=args.out, backend=args.backend)
     except ConfigError as exc:
         return fail(str(exc))
-    from ..sweeps.reuse import reuse_sources
+    from ..sweeps.reuse import is_source, reuse_sources
 
     if args.no_reuse and args.reuse:
         return fail("--reuse and --no-reuse: give one of them")
     reuse = False if args.no_reuse else (args.reuse or True)
     for folder in args.reuse or []:
-        if not (Path(folder) / "catalog.sqlite").is_file():
-            return fail(f"--reuse {folder}: not a sweep folder (no catalog.sqlite in it)")
+        if not is_source(Path(folder)):
+            return fail(f"--reuse {folder}: not a sweep folder (no catalog.sqlite or initial-states/ in it)")
+        if Path(folder).resolve() == Path(sweep.out).resolve():
+            return fail(f"--reuse {folder}: that is this sweep's own folder (--out)")
     sources = reuse_sources(Path(sweep.out), reuse)
     if args.stages_only:
         if args.dry_run:
-            return _stages_dry_run(sweep)
+            return _stages_dry_run(sweep, sources)
         try:
             return _stages_only(sweep, args.workers, sources)
         except ConfigError as exc:
@@ -258,52 +316,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print("interrupted: the stored initial states are kept", file=sys.stderr)
             return 130
     if args.dry_run:
-        from ..protocol.initial_states import initial_state_key
-        from ..sweeps.estimate import human, load_calibration, run_seconds, stage_seconds, sweep_seconds
-        from ..sweeps.keys import run_key
-        from ..sweeps.reuse import find_runs
-
-        cal = load_calibration()
-        from ..sweeps.runner import INITIAL_STATES
-        from ..sweeps.stages import stored_keys, stored_outcomes
-
-        done, stored, outcomes = _resumed(sweep)
-        reusable = find_runs({run_key(c) for c in sweep.runs} - done, sources, args.backend)
-        for source in sources:  # their stored states would be copied too, and tell the instant points
-            stored = stored | stored_keys(source / INITIAL_STATES)
-            outcomes = {**stored_outcomes(sweep.runs, source / INITIAL_STATES), **outcomes}
-        left = [c for c in sweep.runs if run_key(c) not in done and run_key(c) not in reusable]
-        cost = human(sweep_seconds(left, cal, stored, outcomes))
-        copies = (f"{len(reusable)} done in other sweep folders (copied, not run: "
-                  f"{', '.join(sorted({str(src) for src, _ in reusable.values()}))}), ") if reusable else ""
-        if not left:
-            progress = f"all done in {sweep.out}" if not reusable else copies + "none left to run"
-        elif len(left) < len(sweep):
-            here = f"{len(sweep) - len(left) - len(reusable)} done in {sweep.out}, " if done else ""
-            progress = (f"{here}{copies}estimated {cost} on one core for the {len(left)} left (points with done "
-                        "runs costed by what those did)")
-        else:
-            progress = f"estimated {cost} on one core"
-        print(f"sweep {sweep.name}: {len(sweep)} runs -> {sweep.out}; varied: {', '.join(sweep.varied) or 'nothing'}; "
-              + progress)
-        print(f"  ({cal.describe()}{'; ' + '; '.join(cal.notes) if cal.notes else ''}; each run's time below "
-              "counts its stages unless they are stored, the total counts them once per point)")
-        if args.backend == "gpu":
-            print("  (--backend gpu: the GPU has no measured rate yet, so these are one CPU core's times; "
-                  "benchmarks/bench_gpu.py measures it)")
-        for cfg in sweep.runs:
-            d = cfg.model_dump()
-            protocol = cfg.protocol_label()
-            seconds = run_seconds(cfg, cal, outcomes) - (stage_seconds(cfg, cal) if initial_state_key(cfg) in stored else 0.0)
-            if run_key(cfg) in done:
-                cost = "done"
-            elif run_key(cfg) in reusable:
-                cost = f"done in {reusable[run_key(cfg)][0]}: copied"
-            else:
-                cost = f"~{human(seconds)}"
-            print(f"  {run_key(cfg)}  " + ", ".join(f"{k}={d[k]}" for k in sweep.varied)
-                  + f"  (N0 = {cfg.n0}, {protocol}, {cost})")
-        return 0
+        return _dry_run(sweep, args.backend, sources)
     try:
         report = run_sweep(sweep, workers=args.workers, scheduler=args.scheduler, retry_failed=args.retry_failed,
                            progress=not args.quiet, order=args.order, backend=args.backend, replicas=args.replicas,

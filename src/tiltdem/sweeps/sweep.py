@@ -30,6 +30,7 @@ from ..errors import ConfigError
 from ..storage.output import deferred_interrupt
 from .catalog import Catalog
 from .keys import run_key
+from .reuse import clear_copies, reuse_into, reuse_sources
 from .runner import INITIAL_STATES, PARTIAL, clear_partials, execute_run
 from .spec import BACKENDS, Sweep, load_sweep
 
@@ -84,8 +85,8 @@ class _Lock:
 
 def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     """Create the sweep folder, write sweep.toml, add the runs to the catalog, reconcile with the folders
-    and clear the partial run folders that cannot be resumed (``runner.clear_partials``) and
-    half-written initial states."""
+    and clear the partial run folders that cannot be resumed (``runner.clear_partials``),
+    half-written initial states and half-made copies of other folders' runs."""
     runs_dir = folder / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     if sweep.source:
@@ -96,6 +97,7 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
     fixed["partials_kept"] = clear_partials(runs_dir)["kept"]
     for p in (folder / INITIAL_STATES).glob(".*.tmp-*"):  # an entry a killed worker was writing
         shutil.rmtree(p, ignore_errors=True)
+    clear_copies(runs_dir)  # a run a killed sweep was copying from another folder (sweeps.reuse)
     return catalog, runs_dir, fixed
 
 
@@ -193,9 +195,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
                 f"adopted from their folders, {fixed['lost']} missing run folder(s) to redo, "
                 f"{fixed['partials_kept']} partial run folder(s) kept to resume")
         wanted = {run_key(c): c for c in sweep.runs}
-        from .reuse import reuse_into, reuse_sources
-
-        pending = [h for h in wanted if catalog.row(h)["status"] == "pending"]
+        pending = [h for h in wanted if catalog.row(h)["status"] in ("pending", "failed")]  # failed here, done there
         n_reused = reuse_into(catalog, runs_dir, wanted, pending, reuse_sources(folder, reuse), backend, log)
         status = {h: catalog.row(h) for h in wanted}
         from .estimate import catalog_outcomes
