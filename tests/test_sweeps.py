@@ -514,6 +514,8 @@ def test_a_sweep_copies_the_runs_another_sweep_folder_has_done(reference, client
         same = original[original["hash"] == row["hash"]].iloc[0]
         for key in ("n_c", "z_c", "z0", "r_m", "regime", "n_extractions", "steps"):
             assert same[key] == row[key] or (pd.isna(same[key]) and pd.isna(row[key])), key
+    assert main(["catalog", str(tmp_path / "b")]) == 0
+    assert "(4 of them copied from other sweep folders" in capsys.readouterr().out
     # again: nothing to do; without reuse the same sweep into a new folder would run its runs
     assert run_sweep(toml, out=tmp_path / "b", progress=False, log=lambda m: None, task=_never).skipped == 4
     # a copy of a copy keeps where the run was made; a half-made copy (a killed sweep's) and an

@@ -361,6 +361,8 @@ def cmd_catalog(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         return fail(str(exc))
     print(", ".join(f"{k}: {v}" for k, v in status_counts(df).items()))
+    if "reused_from" in df and (n_copied := int(df["reused_from"].notna().sum())):
+        print(f"({n_copied} of them copied from other sweep folders: the column reused_from says from where)")
     if args.status:
         df = df[df["status"] == args.status]
     if args.csv:
