@@ -551,6 +551,21 @@ def test_a_sweep_copies_the_runs_another_sweep_folder_has_done(reference, client
 
 
 @pytest.mark.unit
+def test_only_points_without_stored_stages_send_a_run_ahead(tmp_path):
+    """The first run of a point whose stages are not stored goes first (its seeds then start from
+    them); a point whose stages are stored keeps its place in the order asked for."""
+    from tiltdem.protocol.initial_states import initial_state_key
+    from tiltdem.sweeps.sweep import _ordered
+
+    configs = {run_key(c): c for c in load_sweep(tiny_toml(tmp_path / "t.toml", seeds=[1, 2])).runs}
+    a1, a2, b1, b2 = configs  # theta 20 (seeds 1, 2), then theta 30
+    assert [configs[h].theta for h in (a1, a2, b1, b2)] == [20.0, 20.0, 30.0, 30.0]
+    assert _ordered([a1, a2, b1, b2], configs, "file") == [a1, b1, a2, b2]
+    stored = {initial_state_key(configs[a1])}
+    assert _ordered([a1, a2, b1, b2], configs, "file", stored=stored) == [b1, a1, a2, b2]
+
+
+@pytest.mark.unit
 def test_an_older_catalog_gets_the_new_columns(tmp_path):
     """A catalog written before stopped_by (and the largest migration, the resume count) existed opens
     with them added, filled from the stored summaries of its done runs."""

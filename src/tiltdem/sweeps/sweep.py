@@ -104,10 +104,11 @@ def prepare(sweep: Sweep, folder: Path) -> tuple[Catalog, Path, dict[str, int]]:
 ORDERS = ("cheap", "long", "file")
 
 
-def _ordered(todo: list[str], configs: dict, order: str, outcomes=None) -> list[str]:
-    """``todo`` in ``order``, then the first run of every point (initial state) moved to the front, so
-    that the other seeds of a point start from the stages it stores (``protocol.initial_states``).
-    ``outcomes``: what done runs of the points did (``estimate.known_outcomes``), for the costs."""
+def _ordered(todo: list[str], configs: dict, order: str, outcomes=None, stored: set[str] | None = None) -> list[str]:
+    """``todo`` in ``order``, then the first run of every point (initial state) whose stages are not
+    stored yet (``stored``: the keys that are) moved to the front, so that the other seeds of a point
+    start from the stages it stores (``protocol.initial_states``); a point with stored stages keeps its
+    place. ``outcomes``: what done runs of the points did (``estimate.known_outcomes``), for the costs."""
     from ..protocol.initial_states import initial_state_key
     from .estimate import load_calibration, run_seconds
 
@@ -115,7 +116,7 @@ def _ordered(todo: list[str], configs: dict, order: str, outcomes=None) -> list[
         cal = load_calibration()
         cost = {h: run_seconds(configs[h], cal, outcomes) for h in todo}
         todo = sorted(todo, key=lambda h: cost[h], reverse=(order == "long"))  # stable: file order among equals
-    seen: set[str] = set()
+    seen: set[str] = set(stored or ())
     first = []
     for h in todo:
         key = initial_state_key(configs[h])
@@ -199,11 +200,12 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path | None = None, workers:
         n_reused = reuse_into(catalog, runs_dir, wanted, pending, reuse_sources(folder, reuse), backend, log)
         status = {h: catalog.row(h) for h in wanted}
         from .estimate import catalog_outcomes
-        from .stages import stored_outcomes
+        from .stages import stored_keys, stored_outcomes
 
         # what done runs and stored stages (instant avalanches) tell of each point: the costs of its other runs
         outcomes = {**catalog_outcomes(catalog), **stored_outcomes(sweep.runs, folder / INITIAL_STATES)}
-        todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order, outcomes)
+        todo = _ordered([h for h in wanted if status[h]["status"] == "pending"], wanted, order, outcomes,
+                        stored_keys(folder / INITIAL_STATES))
         report = SweepReport(folder=folder, total=len(wanted), reused=n_reused)
         report.skipped = sum(1 for h in wanted if status[h]["status"] == "done") - n_reused
         n_failed_before = sum(1 for h in wanted if status[h]["status"] == "failed")
