@@ -34,6 +34,9 @@ from numba import carray, njit  # noqa: E402
 from numba.core import cgutils, types  # noqa: E402
 from numba.extending import intrinsic  # noqa: E402
 
+from tiltdem.contact.law import rotate_shear  # noqa: E402
+from tiltdem.engine import forces  # noqa: E402
+
 BLOCK = int(os.environ.get("TILTDEM_PROBE_BLOCK", "32"))  # pairs per block (read at import: a compile-time size)
 N_OUT, N_IN = 15, 23  # rows of the result and input blocks
 O_NX, O_NY, O_NZ, O_A1, O_A2, O_FN, O_SX, O_SY, O_SZ, O_TX, O_TY, O_TZ, O_DELTA, O_SLIP, O_TOUCH = range(N_OUT)
@@ -56,9 +59,10 @@ alloca_in = _stack_doubles(N_IN * BLOCK)
 @njit(inline="always", **PROBE)
 def law_selects(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, wiy, wiz, wjx, wjy, wjz,
                 nox, noy, noz, fsx, fsy, fsz, kn, kt, cn, ct, mu, dt):
-    """``forces.sphere_pair_law`` (rotation and ``viscoelastic_force_slip`` inlined) with selects for
-    branches; the same operations in the same order, so the same bits. (Numba's inliner refuses a
-    function of more than 30 arguments, hence 1/kt computed here.)"""
+    """``forces.sphere_pair_law`` with ``viscoelastic_force_slip`` written out with selects for its
+    branches (the spring's rotation is the engine's ``rotate_shear``); the same operations in the
+    same order, so the same bits. (Numba's inliner refuses a function of more than 30 arguments,
+    hence 1/kt computed here.)"""
     inv_kt = 1.0 / kt if kt > 0.0 else 0.0
     dist = math.sqrt(r2)
     inv = 1.0 / dist
@@ -72,19 +76,7 @@ def law_selects(dx, dy, dz, r2, ri, rj, vix, viy, viz, vjx, vjy, vjz, wix, wiy, 
     vy = (viy + a1 * (wiz * nx - wix * nz)) - (vjy + a2 * (wjz * nx - wjx * nz))
     vz = (viz + a1 * (wix * ny - wiy * nx)) - (vjz + a2 * (wjx * ny - wjy * nx))
     wsum_n = nox * (wix + wjx) + noy * (wiy + wjy) + noz * (wiz + wjz)
-    ax = noy * nz - noz * ny
-    ay = noz * nx - nox * nz
-    az = nox * ny - noy * nx
-    fx = fsx - (fsy * az - fsz * ay)
-    fy = fsy - (fsz * ax - fsx * az)
-    fz = fsz - (fsx * ay - fsy * ax)
-    s = 0.5 * dt * wsum_n
-    tx = s * nox
-    ty = s * noy
-    tz = s * noz
-    gx = fx - (fy * tz - fz * ty)
-    gy = fy - (fz * tx - fx * tz)
-    gz = fz - (fx * ty - fy * tx)
+    gx, gy, gz = rotate_shear(fsx, fsy, fsz, nox, noy, noz, nx, ny, nz, wsum_n, dt)
     vn = nx * vx + ny * vy + nz * vz
     vsx = vx - vn * nx
     vsy = vy - vn * ny
@@ -127,49 +119,17 @@ def put_result(out, t, r2, rsum, nx, ny, nz, a1, a2, fn, sx, sy, sz, tx, ty, tz,
 
 
 @njit(inline="always", **PROBE)
-def store_block(out, k0, m, pair_i, pair_j, pair_shear, pair_normal, pair_fn, pair_ft, force, torque):
-    """The block's pairs in list order: state stored and forces added as ``forces.store_pair`` does,
-    or the interaction erased (``forces.erase_pair``)."""
+def store_block(out, k0, m, pairs, force, torque):
+    """The block's pairs in list order: the engine's ``forces.store_pair`` (state stored, forces
+    added) or ``forces.erase_pair``."""
     for t in range(m):
         k = k0 + t
         if out[O_TOUCH, t] != 0.0:
-            nx, ny, nz, fn = out[O_NX, t], out[O_NY, t], out[O_NZ, t], out[O_FN, t]
-            ftx, fty, ftz = out[O_TX, t], out[O_TY, t], out[O_TZ, t]
-            pair_shear[k, 0] = out[O_SX, t]
-            pair_shear[k, 1] = out[O_SY, t]
-            pair_shear[k, 2] = out[O_SZ, t]
-            pair_normal[k, 0] = nx
-            pair_normal[k, 1] = ny
-            pair_normal[k, 2] = nz
-            pair_fn[k] = fn
-            pair_ft[k, 0] = ftx
-            pair_ft[k, 1] = fty
-            pair_ft[k, 2] = ftz
-            fx = fn * nx + ftx
-            fy = fn * ny + fty
-            fz = fn * nz + ftz
-            cx = ny * fz - nz * fy
-            cy = nz * fx - nx * fz
-            cz = nx * fy - ny * fx
-            i, j, a1, a2 = pair_i[k], pair_j[k], out[O_A1, t], out[O_A2, t]
-            force[j, 0] += fx
-            force[j, 1] += fy
-            force[j, 2] += fz
-            torque[j, 0] += a2 * cx
-            torque[j, 1] += a2 * cy
-            torque[j, 2] += a2 * cz
-            force[i, 0] += -fx
-            force[i, 1] += -fy
-            force[i, 2] += -fz
-            torque[i, 0] += -a1 * cx
-            torque[i, 1] += -a1 * cy
-            torque[i, 2] += -a1 * cz
-        elif pair_fn[k] != 0.0 or pair_normal[k, 0] != 0.0 or pair_normal[k, 1] != 0.0 or pair_normal[k, 2] != 0.0:
-            for q in range(3):
-                pair_shear[k, q] = 0.0
-                pair_normal[k, q] = 0.0
-                pair_ft[k, q] = 0.0
-            pair_fn[k] = 0.0
+            forces.store_pair(k, pairs.i[k], pairs.j[k], pairs, force, torque, out[O_NX, t], out[O_NY, t],
+                              out[O_NZ, t], out[O_A1, t], out[O_A2, t], out[O_FN, t], out[O_SX, t], out[O_SY, t],
+                              out[O_SZ, t], out[O_TX, t], out[O_TY, t], out[O_TZ, t])
+        else:
+            forces.erase_pair(k, pairs.shear, pairs.normal, pairs.fn, pairs.ft)
 
 
 @njit(**PROBE)
@@ -198,7 +158,7 @@ def pair_forces_fused(spheres, pairs, n_pairs, c, dt, phases):
         if phases < 3:
             force[0, 0] += out[O_FN, 0]  # keeps the loop alive
             continue
-        store_block(out, k0, m, pair_i, pair_j, pair_shear, pair_normal, pairs.fn, pairs.ft, force, torque)
+        store_block(out, k0, m, pairs, force, torque)
 
 
 @njit(**PROBE)
@@ -244,7 +204,7 @@ def pair_forces_staged(spheres, pairs, n_pairs, c, dt, phases):
         if phases < 3:
             force[0, 0] += out[O_FN, 0]
             continue
-        store_block(out, k0, m, pair_i, pair_j, pair_shear, pair_normal, pairs.fn, pairs.ft, force, torque)
+        store_block(out, k0, m, pairs, force, torque)
 
 
 def main() -> None:
@@ -256,7 +216,6 @@ def main() -> None:
     a = p.parse_args()
     from tiltdem import numerics
     from tiltdem.config import RunConfig
-    from tiltdem.engine import forces
     from tiltdem.protocol.setup import build_scene
 
     numerics.prepare_kernels()
