@@ -666,6 +666,36 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
 
 
 @pytest.mark.unit
+def test_the_estimate_learns_a_points_interval_from_its_done_runs():
+    """The mean adaptive interval was measured at the default stiffness; a soft pile (Figure 9's
+    kn = 86.55 N/m, a tenth of the paper's stiffness range's start) rings to the 3 s cap every time.
+    A done run's simulated time (less the 4 s of stages) sets its point's mean interval exactly; a
+    run without it, or one that made more extractions than this run may (max_extractions), is costed
+    as before; the progress bar's ETA learns it from the finished run's summary too."""
+    from tiltdem.sweeps.estimate import REFERENCE, known_outcomes, run_particle_steps, stage_particle_steps
+    from tiltdem.sweeps.sweep import _Eta
+
+    soft = [RunConfig(scale=3, kn=86.55, adaptive_interval=True, seed=s) for s in (1, 2)]
+    n = 80
+    learnt = known_outcomes([(soft[0], "triggered", n, 4.0 + n * 2.9)])
+    (outcome,) = next(iter(learnt.values()))
+    assert outcome == ("triggered", n, pytest.approx(n * 2.9))
+    spheres = sum(846 - k for k in range(1, n + 1))
+    extraction = run_particle_steps(soft[1], outcome) - stage_particle_steps(soft[1])
+    assert extraction == pytest.approx(2.9 / soft[1].dt * spheres)
+    without = run_particle_steps(soft[1], ("triggered", n)) - stage_particle_steps(soft[1])
+    assert extraction > 2.5 * without  # the default stiffness's quiet intervals: 0.9 s
+    capped = soft[1].model_copy(update={"max_extractions": 40})
+    assert run_particle_steps(capped, outcome) == run_particle_steps(capped, ("triggered", n))
+
+    configs = {run_key(c): c for c in soft}
+    h1, h2 = configs
+    eta = _Eta(configs, list(configs), 1)
+    eta.finished(h1, 600.0, {"regime": "triggered", "n_extractions": n, "sim_time": 4.0 + n * 2.9})
+    assert eta.est[h2] == pytest.approx(run_seconds(soft[1], REFERENCE, learnt) - stage_seconds(soft[1], REFERENCE))
+
+
+@pytest.mark.unit
 def test_runs_estimated_at_nothing_give_no_ratio():
     """Instant avalanches started from stored stages are estimated at 0 s: the end-of-sweep line and
     the catalog's table give no measured/estimated ratio for them (it used to divide by zero)."""

@@ -250,7 +250,8 @@ def _dry_run(sweep, backend: str, sources: list[Path]) -> int:
     stored = stored | stored_in(sources)  # the sources' states would be copied, and tell their instant points
     for source in sources:
         outcomes = {**stored_outcomes(sweep.runs, source / INITIAL_STATES), **outcomes}
-    copied = known_outcomes([(configs[h], s.get("regime"), s.get("n_extractions")) for h, (_, _, s) in reusable.items()])
+    copied = known_outcomes([(configs[h], s.get("regime"), s.get("n_extractions"), s.get("sim_time"))
+                             for h, (_, _, s) in reusable.items()])
     for point, found in copied.items():  # what the copied runs did costs the other seeds of their points
         outcomes = {**outcomes, point: [*outcomes.get(point, []), *found]}
     left = [c for c in sweep.runs if run_key(c) not in done and run_key(c) not in reusable]

@@ -25,8 +25,10 @@ extraction with one sphere fewer each time. Three inputs, each measured:
   N0/10). This is the weakest input: instant avalanches (large theta, low mu, low fences) end at
   n = 0, and high fences keep every sphere at any theta. So once a point has done runs (a sweep
   resumed, or its first seed finished), its other seeds are costed by what those did instead
-  (``known_outcomes``: their regimes and numbers of extractions, through the same model): the
-  dry-run of a resumed sweep and the progress bar's ETA use them. ``tiltdem catalog`` shows each
+  (``known_outcomes``: their regimes, numbers of extractions and simulated time, through the same
+  model): the dry-run of a resumed sweep and the progress bar's ETA use them. A done run's
+  simulated time replaces the measured mean interval, which was measured at the default stiffness,
+  friction and fence: a soft pile (Figure 9's kn = 86.55 N/m) rings for the whole 3 s cap. ``tiltdem catalog`` shows each
   sweep's estimate against its measured time, per scale and regime.
 """
 
@@ -238,48 +240,73 @@ def stage_particle_steps(cfg: RunConfig) -> float:
     return (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * cfg.n0
 
 
-def run_particle_steps(cfg: RunConfig, outcome: tuple[str, int] | None = None) -> float:
+# What a done run did, as its point's other seeds are costed: (regime, extractions), or (regime,
+# extractions, simulated seconds of its extraction intervals) when that was recorded
+Outcome = tuple[str, int] | tuple[str, int, float]
+
+
+def run_particle_steps(cfg: RunConfig, outcome: Outcome | None = None) -> float:
     """Expected particle-steps of one run, its stages included (with sleeping spheres: as many plain
-    particle-steps as cost the same wall time). ``outcome``: (regime, extractions) the run is known
-    to make (another seed's of its point, ``known_outcomes``); None: the paper's regimes predict it."""
+    particle-steps as cost the same wall time). ``outcome``: (regime, extractions[, simulated
+    seconds of the extraction intervals]) the run is known to make (another seed's of its point,
+    ``known_outcomes``); None: the paper's regimes predict it."""
     n0 = cfg.n0
+    measured = None  # the simulated seconds of the extraction intervals, if a done run says
     if outcome is None:
         n = expected_extractions(cfg)
         # an avalanche is expected unless below the lower critical angle or max_extractions stops it first
         triggered = cfg.theta >= PAPER_LOWER_CRITICAL_ANGLE and n == paper_n_c(n0)
         below = cfg.theta < PAPER_LOWER_CRITICAL_ANGLE  # no avalanche expected
     else:
-        regime, n = outcome
+        regime, n = outcome[0], outcome[1]
+        capped = cfg.max_extractions is not None and int(n) > cfg.max_extractions
         n = min(int(n), cfg.max_extractions) if cfg.max_extractions is not None else int(n)
         triggered = regime == "triggered"
         below = regime == "none"
-    per = adaptive_quiet_interval(cfg) if cfg.adaptive_interval else cfg.interval
-    if cfg.adaptive_interval and below:  # piles that do not avalanche are seldom quiet (measured)
-        per = min(cfg.interval, max(per, NO_AVALANCHE_INTERVAL))
-    extraction = per / cfg.dt * (n * n0 - 0.5 * n * (n + 1))  # sum over k = 1..n of N0 - k
-    if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap
-        extraction += (cfg.interval - per) / cfg.dt * (n0 - n)
-    if below and n == n0:  # run to its end: migrations empty it a little sooner (measured)
-        extraction *= NO_AVALANCHE_EMPTYING
+        if len(outcome) > 2 and outcome[2] is not None and math.isfinite(outcome[2]) and n > 0 and not capped:
+            measured = max(0.0, float(outcome[2]))
+    sphere_intervals = n * n0 - 0.5 * n * (n + 1)  # sum over k = 1..n of N0 - k
+    if measured is not None:  # the done run's own mean interval, its avalanche's and migrations included
+        extraction = measured / n / cfg.dt * sphere_intervals
+    else:
+        per = adaptive_quiet_interval(cfg) if cfg.adaptive_interval else cfg.interval
+        if cfg.adaptive_interval and below:  # piles that do not avalanche are seldom quiet (measured)
+            per = min(cfg.interval, max(per, NO_AVALANCHE_INTERVAL))
+        extraction = per / cfg.dt * sphere_intervals
+        if cfg.adaptive_interval and triggered:  # the avalanche's interval runs to the cap
+            extraction += (cfg.interval - per) / cfg.dt * (n0 - n)
+        if below and n == n0:  # run to its end: migrations empty it a little sooner (measured)
+            extraction *= NO_AVALANCHE_EMPTYING
     if cfg.sleeping:  # in plain-step equivalents: what the calibration's rate prices
         extraction *= interpolate_log_n0(SLEEPING_WALL_NO_AVALANCHE if below else SLEEPING_WALL, n0)
     return stage_particle_steps(cfg) + extraction
 
 
-# What the done runs of a point did: initial-state key -> [(regime, extractions), ...] (known_outcomes)
-Outcomes = dict[str, list[tuple[str, int]]]
+# What the done runs of a point did: initial-state key -> [Outcome, ...] (known_outcomes)
+Outcomes = dict[str, list[Outcome]]
+
+
+def extraction_time(cfg: RunConfig, sim_time) -> float | None:
+    """The simulated seconds a run spent in its extraction intervals: its ``sim_time`` (which counts
+    the stages, stored or not) less the stages'; None if unknown."""
+    if sim_time is None or not math.isfinite(sim_time):
+        return None
+    return max(0.0, float(sim_time) - (cfg.settle_time + cfg.shake_time + cfg.rest_time))
 
 
 def known_outcomes(rows) -> Outcomes:
-    """The outcomes of done runs, by point: ``rows`` are (config, regime, extractions) of done runs
-    (a catalog's). The seeds of a point start from the same initial state, so an instant avalanche
-    is every seed's, and a point that kept every sphere for one seed mostly does for the others."""
+    """The outcomes of done runs, by point: ``rows`` are (config, regime, extractions) or (config,
+    regime, extractions, sim_time [s]) of done runs (a catalog's). The seeds of a point start from
+    the same initial state, so an instant avalanche is every seed's, and a point that kept every
+    sphere for one seed mostly does for the others; with sim_time, its mean interval is theirs too."""
     from ..protocol.initial_states import initial_state_key
 
     out: Outcomes = {}
-    for cfg, regime, n in rows:
+    for cfg, regime, n, *more in rows:
         if regime in ("none", "triggered", "instant") and n is not None and n == n:  # n == n: not NaN
-            out.setdefault(initial_state_key(cfg), []).append((regime, int(n)))
+            seconds = extraction_time(cfg, more[0]) if more else None
+            outcome = (regime, int(n)) if seconds is None or int(n) == 0 else (regime, int(n), seconds)
+            out.setdefault(initial_state_key(cfg), []).append(outcome)
     return out
 
 
@@ -288,7 +315,7 @@ def catalog_outcomes(catalog) -> Outcomes:
     rows = []
     for h in catalog.hashes(status="done"):
         row = catalog.row(h)
-        rows.append((catalog.config(h), row.get("regime"), row.get("n_extractions")))
+        rows.append((catalog.config(h), row.get("regime"), row.get("n_extractions"), row.get("sim_time")))
     return known_outcomes(rows)
 
 

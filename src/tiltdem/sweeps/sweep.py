@@ -251,7 +251,8 @@ class _Eta:
     """Time left, from each run's estimated cost (tiltdem.sweeps.estimate) scaled by how long the
     finished runs really took: runs of one sweep differ by orders of magnitude (an instant avalanche
     against a run that extracts every sphere), so counting runs alone would mislead. A finished
-    run's regime and extractions re-cost the pending seeds of its point (``estimate.known_outcomes``)."""
+    run's regime, extractions and simulated time re-cost the pending seeds of its point
+    (``estimate.known_outcomes``)."""
 
     def __init__(self, configs: dict, todo, n_workers: int, states: Path | None = None, outcomes=None):
         from ..protocol.initial_states import initial_state_key
@@ -271,7 +272,8 @@ class _Eta:
         from .estimate import known_outcomes, run_seconds, stage_seconds
 
         summary = summary or {}
-        done = [(self.configs[h], summary.get("regime"), summary.get("n_extractions"))] if h in self.point else []
+        done = ([(self.configs[h], summary.get("regime"), summary.get("n_extractions"), summary.get("sim_time"))]
+                if h in self.point else [])
         learnt = known_outcomes(done)  # {its point: [its outcome]}, or nothing of an unknown regime
         estimate = self.est.pop(h, 0.0)
         if learnt:  # what this run would have been estimated at had its outcome been known: the
