@@ -133,6 +133,22 @@ def test_leapfrog_free_fall(law):
     np.testing.assert_allclose(sc.velocities[0], v0 + n * dt * g, rtol=0, atol=1e-12)
 
 
+def test_gravity_changed_during_a_run(law):
+    """``Scene.set_gravity`` (the plane tilted during a run): a free sphere falls with the first g,
+    then with the second, from the next step on (the same leapfrog sums, to round-off: 1e-12);
+    a bad vector is refused with a message that names it."""
+    dt = 1e-4
+    g1, g2 = np.array([0.0, 0.0, -9.8]), np.array([0.0, -9.8 * math.sin(0.5), -9.8 * math.cos(0.5)])
+    sc = Scene(dt=dt, gravity=g1, contact=law)
+    sc.add_spheres([[0, 0, 1.0]], radius=RADIUS, mass=MASS)
+    sc.run(steps=300)
+    sc.set_gravity(g2)
+    sc.run(steps=200)
+    np.testing.assert_allclose(sc.velocities[0], 300 * dt * g1 + 200 * dt * g2, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="gravity"):
+        sc.set_gravity([0.0, float("nan"), -9.8])
+
+
 def test_sliding_turns_into_rolling(law):
     v0 = 1.0
     sc = Scene(dt=1e-5, gravity=(0, 0, -9.8), contact=law)

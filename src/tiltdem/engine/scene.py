@@ -240,6 +240,14 @@ class Scene:
         self._set_params(shake_amplitude=np.asarray(amplitude, dtype=np.float64).reshape(3).copy(),
                          shake_period=float(period), shake_start=float(start), shake_end=float(end))
 
+    def set_gravity(self, gravity: Sequence[float]) -> None:
+        """Change g [m/s^2] (3 components, the plane's frame) from the next step on: e.g. tilt the
+        plane during a run (results/quasi_static_tilt.py)."""
+        gravity_a = np.asarray(gravity, dtype=np.float64).reshape(-1).copy()
+        _check(gravity_a.shape == (3,) and bool(np.isfinite(gravity_a).all()), "gravity", gravity,
+               "must be 3 finite components [m/s^2]")
+        self._set_params(gravity=gravity_a)
+
     def set_removal_box(self, xmin: float, xmax: float, ymin: float, ymax: float) -> None:
         """Spheres whose centre leaves this rectangle [m] are removed and counted as migrated."""
         _check(xmin < xmax and ymin < ymax, "removal box", (xmin, xmax, ymin, ymax), "needs xmin < xmax and ymin < ymax")
