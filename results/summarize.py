@@ -8,7 +8,11 @@ Reads the CSV of ``tiltdem catalog FOLDER --csv FILE`` (its done runs) and print
   deviation over the triggered runs; eq. 6's n_c from the point's measured z̄_0 and mean z̄_c, and
   from the paper's z̄_c = 4.27; φ_c by eq. 7 from the measured n_c;
 * the pooled z̄_c of the triggered runs with N0 > 90 and θ > 18° (the paper's 4.27, range
-  3.98-4.51), with a 95 % confidence interval of the mean (Student's t), and φ_c pooled likewise.
+  3.98-4.51), with a 95 % confidence interval of the mean (Student's t), and φ_c pooled likewise;
+* the model's band against the runs, per point: eq. 6 from the point's z̄_0 at z̄_c = mean ± one
+  standard deviation of the measured z̄_c (a higher z̄_c, an earlier collapse), beside the measured
+  n_c's mean ± sd and range, the share of runs whose n_c lies in the band, and each run's n_c less
+  eq. 6 at its own z̄_c (zero if z̄(n) follows eq. 5 to the collapse).
 """
 
 from __future__ import annotations
@@ -88,6 +92,28 @@ def pooled(df: pd.DataFrame) -> list[str]:
             f"φ_c = {ph:.3f} ± {ph_ci:.3f} (the paper: 0.82)."]
 
 
+def band_table(df: pd.DataFrame, by: list[str]) -> list[str]:
+    head = by + ["triggered runs", "eq. 6 band (z̄_c ± sd)", "n_c: mean ± sd", "n_c: range", "runs in the band",
+                 "n_c − eq. 6 at the run's z̄_c"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, g in df.groupby(by, sort=True):
+        key = key if isinstance(key, tuple) else (key,)
+        trig = g[(g.regime == "triggered") & g.z_c.notna() & g.n_c.notna()]
+        z0 = g.z0.dropna()
+        if len(trig) < 2 or not len(z0):
+            continue
+        n0, z0 = int(g.N0.iloc[0]), float(z0.mean())
+        zc, sd = float(trig.z_c.mean()), float(trig.z_c.std(ddof=1))
+        lo, hi = n_c_predicted(z0, zc + sd, n0), n_c_predicted(z0, max(zc - sd, 1e-9), n0)
+        inside = int(((trig.n_c >= lo) & (trig.n_c <= hi)).sum())
+        own = [n - n_c_predicted(z0, z, n0) for n, z in zip(trig.n_c, trig.z_c)]
+        cells = [f"{k:g}" for k in key] + [str(len(trig)), f"{lo:.1f}-{hi:.1f}", mean_sd(trig.n_c, 1),
+                                           f"{int(trig.n_c.min())}-{int(trig.n_c.max())}", f"{inside} of {len(trig)}",
+                                           mean_sd(own, 1)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("csv", type=Path, help="a catalog exported by `tiltdem catalog FOLDER --csv FILE`")
@@ -104,6 +130,10 @@ def main(argv=None) -> int:
     print("\n".join(point_table(done, args.by)))
     print()
     print("\n".join(pooled(done)))
+    band = band_table(done, args.by)
+    if len(band) > 2:
+        print("\nThe model's band: eq. 6 from the point's z̄_0 at its z̄_c ± sd, against the measured n_c\n")
+        print("\n".join(band))
     return 0
 
 
