@@ -42,6 +42,7 @@ VARIANTS = {
     "lattice_gap=0.001": {"lattice_gap": 0.001},
     "shake_velocity=0": {"shake_velocity": 0.0},
     "cundall_damping=0.1": {"cundall_damping": 0.1},
+    "tilt_time=1": {"tilt_time": 1.0},
 }
 
 

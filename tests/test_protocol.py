@@ -99,6 +99,32 @@ def test_instant_avalanche_at_steep_tilt(tmp_path):
         assert h5["snapshots/n_00000"].attrs["reason"] == "avalanche"
 
 
+def test_a_pile_tilted_into_place_holds_where_a_released_one_goes():
+    """``tilt_time``: the plane tilts from 0 to theta during the settle. At W = 8 d, 27 deg, the
+    lattice released at its angle (the paper's protocol) loses every sphere in the stages, while the
+    same lattice tilted into place over the whole settle (1 s) keeps every one: the instant limit is
+    the release's impact (docs/results.md, Figure 6; results/instant_boundary.md). Exact counts:
+    the stages draw no random number. The plane ends exactly at theta (g the same floats), and
+    the initial state's key names the tilt (a tilted pile never shares a released one's state)."""
+    from tiltdem.config import stage_values
+    from tiltdem.protocol.initial_states import initial_state_key
+    released = RunConfig.build(scale=1, theta=27.0, max_extractions=0)
+    tilted = RunConfig.build(scale=1, theta=27.0, max_extractions=0, tilt_time=1.0)
+    assert run_experiment(released).summary["N_out0"] == 90
+    exp = Experiment(tilted)
+    result = exp.run()
+    assert result.summary["N_out0"] == 0 and result.summary["regime"] is None
+    assert tuple(exp.scene.params.gravity) == tilted.gravity_vector()
+    odd = Experiment(RunConfig.build(scale=1, theta=20.0, max_extractions=0, settle_time=0.2, shake_time=0.0,
+                                     rest_time=0.0, tilt_time=0.105))  # not a whole number of trace samples
+    odd.run()
+    assert tuple(odd.scene.params.gravity) == odd.cfg.gravity_vector()
+    assert "tilt_time" not in stage_values(released) and stage_values(tilted)["tilt_time"] == 1.0
+    assert initial_state_key(tilted) != initial_state_key(released)
+    with pytest.raises(ValueError, match="tilt_time = 2 s must be <= settle_time = 1 s"):
+        RunConfig.build(scale=1, tilt_time=2.0)
+
+
 @pytest.mark.unit
 def test_classify_rules():
     # the worked example of experiment.md: z(68) = 4.297, r(69) = 0.50, r(70) = 1.0

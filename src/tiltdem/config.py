@@ -98,6 +98,11 @@ class RunConfig(BaseModel):
     # --- protocol
     settle_time: float = Field(1.0, ge=0.0, le=1e4, description="settling under gravity [s]",
                                json_schema_extra=_in("protocol"))
+    tilt_time: float = Field(0.0, ge=0.0, le=1e4,
+                             description="first part of the settle in which the plane tilts from 0 to theta at a "
+                                         "constant rate, g turned every trace_interval (0: the lattice is released "
+                                         "at theta, the paper's); at most settle_time [s]",
+                             json_schema_extra=_in("protocol"))
     shake_time: float = Field(2.0, ge=0.0, le=1e4, description="duration of the horizontal shake [s]",
                               json_schema_extra=_in("protocol"))
     shake_velocity: float = Field(0.1, ge=0.0, le=10.0, description="shake velocity amplitude v0 [m/s]",
@@ -236,6 +241,13 @@ class RunConfig(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _check_tilt(self) -> "RunConfig":
+        if self.tilt_time > self.settle_time:
+            raise ValueError(f"tilt_time = {self.tilt_time:g} s must be <= settle_time = {self.settle_time:g} s "
+                             "(the plane tilts during the settle)")
+        return self
+
+    @model_validator(mode="after")
     def _check_dt(self) -> "RunConfig":
         try:
             dt_max = self.contact_law().max_stable_dt()
@@ -270,9 +282,10 @@ class RunConfig(BaseModel):
             e_t=self.tangential_restitution, mu=self.mu, normal_damping=self.normal_damping,
             wall_mass=self.wall_mass, tangential_damping=self.tangential_damping)
 
-    def gravity_vector(self) -> tuple[float, float, float]:
-        """g in the plane's frame: g (0, -sin theta, -cos theta) [m/s^2]."""
-        th = math.radians(self.theta)
+    def gravity_vector(self, theta: float | None = None) -> tuple[float, float, float]:
+        """g in the plane's frame: g (0, -sin theta, -cos theta) [m/s^2], at ``theta`` [deg] if given
+        (the plane tilting, ``tilt_time``), else at the run's."""
+        th = math.radians(self.theta if theta is None else theta)
         return (0.0, -self.gravity * math.sin(th), -self.gravity * math.cos(th))
 
     # fields that name a run in its default folder
@@ -387,7 +400,8 @@ RESULT_FIELDS = tuple(name for name in RunConfig.model_fields if changes_results
 # stop_after_avalanche: decided from the n = 0 row, not in it), threads (the same bits) and the
 # cadences of checkpoints and snapshots (the n = 0 snapshot is always kept, none is held before it).
 STAGE_FIELDS = (*(name for name in RunConfig.model_fields if section_of(name) in ("physics", "numerics")),
-                "settle_time", "shake_time", "shake_velocity", "shake_period", "rest_time", "contact_threshold",
+                "settle_time", "tilt_time", "shake_time", "shake_velocity", "shake_period", "rest_time",
+                "contact_threshold",
                 "avalanche_threshold", "energy_balance", "trace_interval", "frame_interval", "collapse_intervals",
                 "adaptive_interval", "rest_check_every")
 AFTER_STAGE_FIELDS = ("interval", "rest_min_time", "rest_window", "rest_speed", "rest_kinetic_energy",
@@ -397,10 +411,16 @@ AFTER_STAGE_FIELDS = ("interval", "rest_min_time", "rest_window", "rest_speed", 
                       "snapshots_before_avalanche")
 
 
+# Stage fields added after initial states were first stored: at their default they stay out of
+# ``stage_values``, so the states stored before they existed (which ran with that default) keep their keys
+LATER_STAGE_FIELDS = ("tilt_time",)
+
+
 def stage_values(cfg: RunConfig) -> dict[str, Any]:
     """The values of ``STAGE_FIELDS`` in ``cfg`` (JSON values): what its initial state depends on."""
     values = cfg.model_dump(mode="json")
-    return {name: values[name] for name in STAGE_FIELDS}
+    return {name: values[name] for name in STAGE_FIELDS
+            if not (name in LATER_STAGE_FIELDS and values[name] == RunConfig.model_fields[name].default)}
 
 SWEEP_TABLES = ("sweep", "grid", "points", "base")
 

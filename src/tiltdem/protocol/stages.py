@@ -88,7 +88,7 @@ class Protocol:
         cfg = self.cfg
         sc = self.scene
         n0 = sc.n_spheres
-        self.advance(cfg.settle_time, "settle", 0)
+        self.advance(cfg.settle_time, "settle", 0, tilt_time=cfg.tilt_time)
         z, _, _ = scene_fields(sc, cfg.contact_threshold * cfg.diameter)
         inside = self.inside_ids()
         self.z_settle = float(z[inside].mean()) if inside.size else math.nan
@@ -122,18 +122,27 @@ class Protocol:
             self._record(n, n_in, step_start, chosen)
         self.stopped_by = why
 
-    def advance(self, duration: float, stage: str, n: int, adaptive: bool = False) -> None:
+    def advance(self, duration: float, stage: str, n: int, adaptive: bool = False, tilt_time: float = 0.0) -> None:
         """Run ``duration`` [s]; with ``adaptive``, stop early once the pile has been at rest for
-        ``rest_window`` and at least ``rest_min_time`` has passed."""
+        ``rest_window`` and at least ``rest_min_time`` has passed; with ``tilt_time`` [s], the plane
+        tilts from 0 to theta over its first ``tilt_time``, g turned every trace sample (the angle
+        at the sample's start), then held at theta."""
         cfg = self.cfg
         chunk = self.cadence.chunk
         start = self.scene.step
         min_steps = int(round(cfg.rest_min_time / cfg.dt))
         window = int(round(cfg.rest_window / cfg.dt))
         rest_since: list[int | None] = [None]
+        tilt_steps = int(round(tilt_time / cfg.dt))
+        tilting = [tilt_steps > 0]
+        if tilting[0]:
+            self.scene.set_gravity(cfg.gravity_vector(0.0))
 
         def tick(scene: Scene) -> bool:
             done = scene.step - start
+            if tilting[0]:  # the plane tilting; exactly theta from the end of the tilt on
+                tilting[0] = done < tilt_steps
+                scene.set_gravity(cfg.gravity_vector(cfg.theta * done / tilt_steps if tilting[0] else None))
             if done % chunk == 0:
                 self.events.chunk(n, stage)
             if not adaptive:
@@ -146,7 +155,8 @@ class Protocol:
             return done >= min_steps and rest_since[0] is not None and scene.step - rest_since[0] >= window
 
         steps = int(round(duration / cfg.dt))
-        self.scene.run(steps=steps, chunk=self.cadence.check if adaptive else chunk, callback=tick)
+        every = self.cadence.check if adaptive else (self.cadence.trace if tilt_steps > 0 else chunk)
+        self.scene.run(steps=steps, chunk=every, callback=tick)
         self.events.stage_end(n, stage)
 
     def at_rest(self) -> bool:
