@@ -1,8 +1,9 @@
 """Per-point tables of a sweep's exported catalog, beside the paper's numbers (docs/results.md).
 
-    python results/summarize.py results/fig6-reduced/runs.csv [--by N0 theta]
+    python results/summarize.py results/fig6-reduced/runs.csv [more.csv ...] [--by N0 theta]
 
-Reads the CSV of ``tiltdem catalog FOLDER --csv FILE`` (its done runs) and prints Markdown:
+Reads the CSV of ``tiltdem catalog FOLDER --csv FILE`` (its done runs; several CSVs are read as
+one, a run in two of them, by its hash, counted once) and prints Markdown:
 
 * per point (the ``--by`` columns): seeds, regimes, z̄_0, n_c, z̄_c and r_m as mean ± standard
   deviation over the triggered runs; eq. 6's n_c from the point's measured z̄_0 and mean z̄_c, and
@@ -116,17 +117,23 @@ def band_table(df: pd.DataFrame, by: list[str]) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("csv", type=Path, help="a catalog exported by `tiltdem catalog FOLDER --csv FILE`")
+    ap.add_argument("csv", type=Path, nargs="+", help="catalogs exported by `tiltdem catalog FOLDER --csv FILE`")
     ap.add_argument("--by", nargs="+", default=["N0", "theta"], help="the columns that make a point")
     args = ap.parse_args(argv)
-    df = pd.read_csv(args.csv)
-    missing = [c for c in args.by + ["status", "regime", "N0", "theta", "z0", "n_c", "z_c", "r_m"] if c not in df]
-    if missing:
-        print(f"error: {args.csv} has no column {', '.join(missing)} (a `tiltdem catalog --csv` export?)",
-              file=sys.stderr)
-        return 2
+    frames = []
+    for path in args.csv:
+        df = pd.read_csv(path)
+        missing = [c for c in args.by + ["status", "regime", "N0", "theta", "z0", "n_c", "z_c", "r_m"] if c not in df]
+        if missing:
+            print(f"error: {path} has no column {', '.join(missing)} (a `tiltdem catalog --csv` export?)",
+                  file=sys.stderr)
+            return 2
+        frames.append(df)
+    df = pd.concat(frames, ignore_index=True)
+    if "hash" in df:
+        df = df.drop_duplicates(subset="hash")
     done = df[df.status == "done"]
-    print(f"{len(done)} done runs of {len(df)} in {args.csv}\n")
+    print(f"{len(done)} done runs of {len(df)} in {', '.join(str(p) for p in args.csv)}\n")
     print("\n".join(point_table(done, args.by)))
     print()
     print("\n".join(pooled(done)))
