@@ -4,8 +4,8 @@
     python results/instant_boundary.py --scale 3 --theta 24 25 26 27 28 --variants default mu=1.0
 
 An instant avalanche happens in the stages (settle, shake, rest), which draw no random number, so
-one run of the stages per (variant, theta) decides it (``max_extractions = 0``, in a scratch
-folder; nothing is kept). For each variant (one or more run parameters changed from the defaults)
+one run of the stages per (variant, theta) decides it (``max_extractions = 0``; no run folder
+is written). For each variant (one or more run parameters changed from the defaults)
 it prints N_out(0), the spheres that left during the stages, per theta, and the first theta where
 more than the avalanche threshold (0.8 N0) left. At 90 spheres a run takes 1-3 s, at 846 5-20 s.
 """
@@ -13,10 +13,8 @@ more than the avalanche threshold (0.8 N0) left. At 90 spheres a run takes 1-3 s
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
@@ -49,9 +47,7 @@ VARIANTS = {
 def n_out0(scale: int, theta: float, changes: dict) -> int:
     """The spheres that leave during the stages of (scale, theta) with ``changes``."""
     cfg = RunConfig.build(scale=scale, theta=theta, max_extractions=0, **changes)
-    with tempfile.TemporaryDirectory(prefix="instant-") as scratch:
-        run_experiment(cfg, Path(scratch) / "run")
-        return int(json.loads((Path(scratch) / "run" / "summary.json").read_text())["N_out0"])
+    return int(run_experiment(cfg).summary["N_out0"])
 
 
 def main() -> None:

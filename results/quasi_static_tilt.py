@@ -13,7 +13,6 @@ at its final angle, so this measures how much of the instant avalanche is that r
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
@@ -23,7 +22,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 from tiltdem.config import RunConfig  # noqa: E402
 from tiltdem.engine.removal import MIGRATED  # noqa: E402
-from tiltdem.protocol.setup import build_scene  # noqa: E402
+from tiltdem.protocol.experiment import Experiment  # noqa: E402
 
 
 def main() -> None:
@@ -34,14 +33,10 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=1.0, help="time held at each angle [s]")
     args = ap.parse_args()
 
-    cfg = RunConfig.build(scale=args.scale, theta=args.theta)
-    scene, _ = build_scene(cfg)
-    scene.run(time=cfg.settle_time)
-    start = scene.time
-    scene.set_container_motion((cfg.shake_velocity, 0.0, 0.0), period=cfg.shake_period, start=start,
-                               end=start + cfg.shake_time)
-    scene.run(time=cfg.shake_time)
-    scene.run(time=cfg.rest_time)
+    cfg = RunConfig.build(scale=args.scale, theta=args.theta, max_extractions=0)
+    experiment = Experiment(cfg)
+    experiment.run()  # the stages, then no extraction
+    scene = experiment.scene
 
     def left() -> int:
         return int((scene.removed_reason == MIGRATED).sum())
@@ -50,8 +45,7 @@ def main() -> None:
     theta = args.theta
     while theta < 40.0 and left() <= 0.8 * cfg.n0:
         theta += args.step
-        r = math.radians(theta)
-        scene.set_gravity((0.0, -cfg.gravity * math.sin(r), -cfg.gravity * math.cos(r)))
+        scene.set_gravity(cfg.gravity_vector(theta))
         scene.run(time=args.hold)
         print(f"theta = {theta:.2f} deg, after {args.hold:g} s: {left()} left", flush=True)
 
