@@ -668,7 +668,7 @@ def test_the_estimate_learns_from_the_done_runs_of_a_point():
 @pytest.mark.unit
 def test_the_estimate_learns_a_points_interval_from_its_done_runs():
     """The mean adaptive interval was measured at the default stiffness; a soft pile (Figure 9's
-    kn = 86.55 N/m, a tenth of the paper's stiffness range's start) rings to the 3 s cap every time.
+    kn = 86.55 N/m, kn/(P d) = 10, the start of the paper's range) rings to the 3 s cap every time.
     A done run's simulated time (less the 4 s of stages) sets its point's mean interval exactly; a
     run without it, or one that made more extractions than this run may (max_extractions), is costed
     as before; the progress bar's ETA learns it from the finished run's summary too."""

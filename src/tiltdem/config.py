@@ -267,6 +267,11 @@ class RunConfig(BaseModel):
         return 0.5 * self.diameter
 
     @property
+    def stage_time(self) -> float:
+        """The simulated seconds of the stages before the first extraction: settle, shake, rest [s]."""
+        return self.settle_time + self.shake_time + self.rest_time
+
+    @property
     def n0(self) -> int:
         from .geometry.lattice import n_spheres
         return n_spheres(self.scale)

@@ -36,7 +36,7 @@ class RunProgress:
         self.cfg = cfg
         self.clock = clock  # wall clock [s]
         self.file = file if file is not None else sys.stderr
-        self.t_stages = cfg.settle_time + cfg.shake_time + cfg.rest_time
+        self.t_stages = cfg.stage_time
         self.model_n_c = paper_n_c(cfg.n0)
         self.fraction = 0.0
         self.ready: tuple[float, float, int] | None = None  # (wall, t, step) when the kernels were ready

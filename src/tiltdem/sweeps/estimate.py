@@ -237,7 +237,7 @@ def adaptive_quiet_interval(cfg: RunConfig) -> float:
 
 
 def stage_particle_steps(cfg: RunConfig) -> float:
-    return (cfg.settle_time + cfg.shake_time + cfg.rest_time) / cfg.dt * cfg.n0
+    return cfg.stage_time / cfg.dt * cfg.n0
 
 
 # What a done run did, as its point's other seeds are costed: (regime, extractions), or (regime,
@@ -291,7 +291,7 @@ def extraction_time(cfg: RunConfig, sim_time) -> float | None:
     the stages, stored or not) less the stages'; None if unknown."""
     if sim_time is None or not math.isfinite(sim_time):
         return None
-    return max(0.0, float(sim_time) - (cfg.settle_time + cfg.shake_time + cfg.rest_time))
+    return max(0.0, float(sim_time) - cfg.stage_time)
 
 
 def known_outcomes(rows) -> Outcomes:
