@@ -6,12 +6,14 @@ from __future__ import annotations
 import json
 
 import h5py
+import numpy as np
 import pytest
 
 from tiltdem.config import RunConfig
 from tiltdem.errors import ConfigError
+from tiltdem.measure.contacts import scene_fields
 from tiltdem.protocol.experiment import Experiment
-from tiltdem.protocol.observers import CollapseFrames, Observer, Periodic, Snapshots
+from tiltdem.protocol.observers import CollapseFrames, Observer, Periodic, Snapshots, sphere_state
 
 # 90 spheres at 16 deg, 0.5 s intervals: five extractions, no sphere leaves (a few seconds)
 QUICK = dict(scale=1, theta=16.0, settle_time=0.3, shake_time=0.2, rest_time=0.1, interval=0.5, max_extractions=5,
@@ -154,3 +156,56 @@ def test_resume_refuses_a_finished_run_in_one_line(tmp_path):
 def test_periodic_trigger():
     assert [n for n in range(10) if Periodic(3)(n)] == [0, 3, 6, 9]
     assert not any(Periodic(0)(n) for n in range(10))
+
+
+class Captures(Observer):
+    """At every chunk: the collapse frame of that instant, computed from the scene, and the scene's capture."""
+
+    def __init__(self, threshold):
+        self.seen: list[tuple[dict, dict]] = []
+        self.threshold = threshold
+
+    def chunk(self, exp, n, stage):
+        z, e, _ = scene_fields(exp.scene, self.threshold)
+        self.seen.append((sphere_state(exp.scene, n, z, e), {"n": n, "captured": 1, **exp.scene.capture()}))
+
+
+def test_a_frame_from_a_capture_is_the_frame_of_that_instant():
+    """CollapseFrames holds captures and computes the frames it writes from them, later: the same
+    arrays, to the bit, as the frames computed from the scene at the instants captured (settle, shake
+    with the container moving, the extractions; a contact threshold above 0 too)."""
+    cfg = RunConfig.build(**QUICK, contact_threshold=1e-4)
+    exp = Experiment(cfg)
+    seen = exp.observe(Captures(cfg.contact_threshold * cfg.diameter))
+    exp.run()
+    frames = CollapseFrames(1, 0.8, cfg.contact_threshold * cfg.diameter)
+    assert len(seen.seen) > 10
+    for then, held in seen.seen:  # computed after the run: the capture kept its own copies
+        later = frames.frame(exp, held)
+        assert then.keys() == later.keys()
+        for key, value in then.items():
+            if isinstance(value, np.ndarray):
+                assert value.dtype == later[key].dtype, key
+                np.testing.assert_array_equal(value, later[key], err_msg=key)
+            else:
+                assert type(value) is type(later[key]) and value == later[key], key
+
+
+def test_frames_held_by_an_earlier_checkpoint_are_written_as_they_are():
+    """A checkpoint of an earlier build holds computed frames, not captures: a resumed run writes them unchanged."""
+
+    class Files:
+        def __init__(self):
+            self.frames = []
+
+        def add_frame(self, frame):
+            self.frames.append(frame)
+
+    class Exp:
+        files = Files()
+
+    frames = CollapseFrames(3, 0.8, 0.0)
+    old = {"n": 4, "t": 1.5, "step": 100, "id": [0, 1]}
+    frames.restore({"frames": [[old]], "frames_n": 4})
+    frames.row(Exp, {"r": 0.9}, ())
+    assert Exp.files.frames == [old] and not frames.groups

@@ -18,7 +18,8 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import dataclass
-from typing import Callable, Iterator, Sequence
+from types import SimpleNamespace
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -617,53 +618,117 @@ class Scene:
     def contacts(self) -> Contacts:
         """All contacts with delta >= 0 at the current positions, with forces from the last step."""
         self.refresh_neighbours()
+        return contacts_of(self.spheres, self.pairs, self.walls, self.n_pairs, self.params.has_floor, self.contact)
+
+    def capture(self) -> dict[str, Any]:
+        """What the reading methods of this instant need, copied (``SceneAt`` reads it back): the
+        spheres' positions, velocities, spins, last forces and torques, the pairs of the lists with
+        their last forces and springs, the floor's and plates' (0.1 ms at 372 spheres, against 3 ms
+        to compute the contacts and fields: ``CollapseFrames`` captures and computes them only if
+        the frames are written). Arrays and JSON scalars, so a checkpoint can hold it."""
+        self.refresh_neighbours()
         sp, pr, w = self.spheres, self.pairs, self.walls
-        pos, radius, active = sp.pos, sp.radius, sp.active
-        rows: list[tuple] = []
-        n_pairs = self.n_pairs
-        if n_pairs:
-            i, j = pr.i[:n_pairs], pr.j[:n_pairs]
-            d = pos[j] - pos[i]
-            dist = np.linalg.norm(d, axis=1)
-            delta = radius[i] + radius[j] - dist
-            keep = (delta >= 0) & (active[i] == 1) & (active[j] == 1)
-            k = np.flatnonzero(keep)
-            rows.append((np.zeros(k.size, int), i[k], j[k], delta[k], d[k] / dist[k, None],
-                         pr.fn[k], pr.ft[k], self._sliding(pr.fn[k], pr.shear[k], self.contact.sphere.mu)))
-        if self.params.has_floor:
-            delta = radius - (pos[:, 2] - w.floor_z[0])
-            k = np.flatnonzero((delta >= 0) & (active == 1))
-            nrm = np.tile([0.0, 0.0, 1.0], (k.size, 1))
-            rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, w.floor_fn[k], w.floor_ft[k],
-                         self._sliding(w.floor_fn[k], w.floor_shear[k], self.contact.wall.mu)))
-        for p in range(w.box_lo.shape[0]):
-            closest = np.clip(pos, w.box_lo[p], w.box_hi[p])
-            d = pos - closest
-            dist = np.linalg.norm(d, axis=1)
-            normal = d / np.where(dist > 0, dist, 1.0)[:, None]
-            inside = np.flatnonzero(dist == 0)
-            if inside.size:  # centre inside the box: out through the nearest face, as the kernel
-                gaps = np.hstack([pos[inside] - w.box_lo[p], w.box_hi[p] - pos[inside]])
-                face = gaps.argmin(axis=1)
-                normal[inside] = 0.0
-                normal[inside, face % 3] = np.where(face < 3, -1.0, 1.0)
-                dist[inside] = -gaps.min(axis=1)
-            delta = radius - dist
-            k = np.flatnonzero((delta >= 0) & (active == 1))
-            rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], normal[k], w.plate_fn[k, p],
-                         w.plate_ft[k, p], self._sliding(w.plate_fn[k, p], w.plate_shear[k, p], self.contact.wall.mu)))
-        if not rows:
-            e = np.zeros(0)
-            return Contacts(e.astype(int), e.astype(int), e.astype(int), e, np.zeros((0, 3)), e, np.zeros((0, 3)),
-                            e.astype(bool))
-        cols = list(zip(*rows))
-        return Contacts(*(np.concatenate(c) for c in cols))
+        m, c = self.n_pairs, int(self.counts.n_cand[0])
+        out: dict[str, Any] = {"t": self.time, "step": self.step, "has_floor": bool(self.params.has_floor)}
+        for name in CAPTURED_SPHERES:
+            out["spheres_" + name] = getattr(sp, name).copy()
+        for name in CAPTURED_PAIRS:
+            out["pairs_" + name] = getattr(pr, name)[:m].copy()
+        for name in CAPTURED_WALLS:
+            out["walls_" + name] = getattr(w, name)[:c].copy() if name.startswith("cand") else getattr(w, name).copy()
+        return out
 
     @staticmethod
     def _sliding(fn: np.ndarray, spring: np.ndarray, mu: float) -> np.ndarray:
         """Contacts.sliding for normal forces fn [N] and stored springs (n, 3) [N] of a law with friction mu."""
         cap = mu * fn  # mu N
         return (fn > 0) & (np.linalg.norm(spring, axis=1) >= (1.0 - SLIDING_RTOL) * cap)
+
+
+# what Scene.capture copies of each bundle
+CAPTURED_SPHERES = ("pos", "vel", "omega", "radius", "active", "force", "torque")
+CAPTURED_PAIRS = ("i", "j", "fn", "ft", "shear")
+CAPTURED_WALLS = ("floor_z", "floor_fn", "floor_ft", "floor_shear", "box_lo", "box_hi", "plate_fn", "plate_ft",
+                  "plate_shear", "cand_s", "cand_p")
+
+
+def contacts_of(sp, pr, w, n_pairs: int, has_floor: bool, contact: ContactLaw) -> Contacts:
+    """``Scene.contacts`` of the bundles ``sp``, ``pr``, ``w`` (or their captured fields) with up-to-date lists."""
+    pos, radius, active = sp.pos, sp.radius, sp.active
+    rows: list[tuple] = []
+    if n_pairs:
+        i, j = pr.i[:n_pairs], pr.j[:n_pairs]
+        d = pos[j] - pos[i]
+        dist = np.linalg.norm(d, axis=1)
+        delta = radius[i] + radius[j] - dist
+        keep = (delta >= 0) & (active[i] == 1) & (active[j] == 1)
+        k = np.flatnonzero(keep)
+        rows.append((np.zeros(k.size, int), i[k], j[k], delta[k], d[k] / dist[k, None],
+                     pr.fn[k], pr.ft[k], Scene._sliding(pr.fn[k], pr.shear[k], contact.sphere.mu)))
+    if has_floor:
+        delta = radius - (pos[:, 2] - w.floor_z[0])
+        k = np.flatnonzero((delta >= 0) & (active == 1))
+        nrm = np.tile([0.0, 0.0, 1.0], (k.size, 1))
+        rows.append((np.ones(k.size, int), np.full(k.size, -1), k, delta[k], nrm, w.floor_fn[k], w.floor_ft[k],
+                     Scene._sliding(w.floor_fn[k], w.floor_shear[k], contact.wall.mu)))
+    for p in range(w.box_lo.shape[0]):
+        closest = np.clip(pos, w.box_lo[p], w.box_hi[p])
+        d = pos - closest
+        dist = np.linalg.norm(d, axis=1)
+        normal = d / np.where(dist > 0, dist, 1.0)[:, None]
+        inside = np.flatnonzero(dist == 0)
+        if inside.size:  # centre inside the box: out through the nearest face, as the kernel
+            gaps = np.hstack([pos[inside] - w.box_lo[p], w.box_hi[p] - pos[inside]])
+            face = gaps.argmin(axis=1)
+            normal[inside] = 0.0
+            normal[inside, face % 3] = np.where(face < 3, -1.0, 1.0)
+            dist[inside] = -gaps.min(axis=1)
+        delta = radius - dist
+        k = np.flatnonzero((delta >= 0) & (active == 1))
+        rows.append((np.full(k.size, 2), np.full(k.size, p), k, delta[k], normal[k], w.plate_fn[k, p],
+                     w.plate_ft[k, p], Scene._sliding(w.plate_fn[k, p], w.plate_shear[k, p], contact.wall.mu)))
+    if not rows:
+        e = np.zeros(0)
+        return Contacts(e.astype(int), e.astype(int), e.astype(int), e, np.zeros((0, 3)), e, np.zeros((0, 3)),
+                        e.astype(bool))
+    cols = list(zip(*rows))
+    return Contacts(*(np.concatenate(c) for c in cols))
+
+
+class SceneAt:
+    """A scene as ``Scene.capture`` saw it: the reading methods that ``observers.sphere_state`` and
+    ``measure.contacts.scene_fields`` use (ids, positions, velocities, spins, force, torque, contacts,
+    neighbour_lists, plates, time, step), giving what the scene's own gave at that instant, to the bit."""
+
+    def __init__(self, captured: dict[str, Any], contact: ContactLaw):
+        self.contact = contact
+        self.time = float(captured["t"])
+        self.step = int(captured["step"])
+        self.has_floor = bool(captured["has_floor"])
+        self.spheres = SimpleNamespace(**{k: captured["spheres_" + k] for k in CAPTURED_SPHERES})
+        self.pairs = SimpleNamespace(**{k: captured["pairs_" + k] for k in CAPTURED_PAIRS})
+        self.walls = SimpleNamespace(**{k: captured["walls_" + k] for k in CAPTURED_WALLS})
+        self.n_pairs = int(self.pairs.i.shape[0])
+
+    pos = property(lambda self: self.spheres.pos)
+    radius = property(lambda self: self.spheres.radius)
+    active = property(lambda self: self.spheres.active)
+    force = property(lambda self: self.spheres.force)
+    torque = property(lambda self: self.spheres.torque)
+    ids = property(lambda self: np.flatnonzero(self.spheres.active))
+    positions = property(lambda self: self.spheres.pos[self.spheres.active == 1].copy())
+    velocities = property(lambda self: self.spheres.vel[self.spheres.active == 1].copy())
+    spins = property(lambda self: self.spheres.omega[self.spheres.active == 1].copy())
+
+    def contacts(self) -> Contacts:
+        return contacts_of(self.spheres, self.pairs, self.walls, self.n_pairs, self.has_floor, self.contact)
+
+    def neighbour_lists(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        w = self.walls
+        return self.pairs.i.copy(), self.pairs.j.copy(), w.cand_s.copy(), w.cand_p.copy()
+
+    def plates(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.walls.box_lo.copy(), self.walls.box_hi.copy()
 
 
 def _check(ok: bool, name: str, value, rule: str) -> None:

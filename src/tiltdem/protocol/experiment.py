@@ -256,6 +256,7 @@ class Experiment:
             self.clock.compile = wallclock.perf_counter() - self.clock.start
             self.clock.start = wallclock.perf_counter()
             self.clock.compiling = False
+        self.observers.finish()
         times = {"wall_time": self.clock.wall(), "compile_time": self.clock.compile_total(), "resumes": self.resumes}
         summary = summarize(self.protocol, status, error, times)
         summary["initial_state"] = self.initial_state  # None: this run computed its stages

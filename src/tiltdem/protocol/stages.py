@@ -168,9 +168,11 @@ class Protocol:
         if not free.any():
             return True
         v2 = (sc.vel[free] ** 2).sum(axis=1)
+        if not v2.max() < self.cfg.rest_speed ** 2:  # moving (or NaN): the energy need not be computed
+            return False
         w2 = (sc.omega[free] ** 2).sum(axis=1)
         ke = 0.5 * (sc.mass[free] * v2 + sc.inertia[free] * w2).mean()
-        return bool(v2.max() < self.cfg.rest_speed ** 2 and ke < self.cfg.rest_kinetic_energy)
+        return bool(ke < self.cfg.rest_kinetic_energy)
 
     def stop_reason(self, n: int) -> str | None:
         """Why the extractions end after extraction n (see STOPPED_BY), or None if they go on."""

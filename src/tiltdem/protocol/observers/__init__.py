@@ -85,6 +85,10 @@ class Observers:
         for o in self.items:
             o.note(self.exp, text)
 
+    def finish(self) -> None:
+        for o in self.items:
+            o.finish(self.exp)
+
     def end(self, summary: dict[str, Any]) -> None:
         for o in self.items:
             o.end(self.exp, summary)

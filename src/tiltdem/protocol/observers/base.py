@@ -14,6 +14,8 @@ here the triggers are the run's events, one hook each, and an observer overrides
 * ``after_row(exp, n)``: once every observer has taken extraction n's row: a consistent point, where
   a checkpoint is taken (so that it holds every observer's state after that row);
 * ``note(exp, text)``: a line for the run log (``Experiment.log``);
+* ``finish(exp)``: the run ends (completed, interrupted or failed), its folder still open: write
+  what is held;
 * ``end(exp, summary)``: at the end, completed, interrupted or failed (``summary["status"]``).
 
 For exact restarts an observer with state gives ``checkpoint()`` (entries of the checkpoint's meta:
@@ -48,6 +50,9 @@ class Observer:
         pass
 
     def note(self, exp, text: str) -> None:
+        pass
+
+    def finish(self, exp) -> None:
         pass
 
     def end(self, exp, summary: dict[str, Any]) -> None:

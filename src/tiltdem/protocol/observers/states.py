@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ...engine.scene import SceneAt
 from ...measure.contacts import scene_fields
 from .base import Observer, Periodic
 
@@ -78,13 +79,19 @@ class Snapshots(Observer):
 
 class CollapseFrames(Observer):
     """A state every chunk (``frame_interval``) of the last ``intervals`` intervals, held in memory and
-    written when an avalanche (r > ``avalanche``) is measured: the collapse in motion."""
+    written when an avalanche (r > ``avalanche``) is measured: the collapse in motion. What is held
+    is the scene as ``Scene.capture`` copied it; its contacts and fields (the frame,
+    ``sphere_state``) are computed only for the frames that are written, from the capture, to the
+    same bits: most intervals are not followed by an avalanche (docs/performance.md, "What records a
+    run")."""
 
     def __init__(self, intervals: int, avalanche: float, contact_threshold: float):
         self.intervals = intervals
         self.avalanche = avalanche
         self.contact_threshold = contact_threshold  # [m]
-        self.groups: deque[list[dict[str, Any]]] = deque(maxlen=max(1, intervals))  # one list per interval
+        # one list per interval: captures ({"n", "captured": 1, ...: Scene.capture}) or, from a
+        # checkpoint of an earlier build, frames (sphere_state)
+        self.groups: deque[list[dict[str, Any]]] = deque(maxlen=max(1, intervals))
         self.n = -1  # the extraction of the last group
 
     def chunk(self, exp, n: int, stage: str) -> None:
@@ -93,23 +100,57 @@ class CollapseFrames(Observer):
         if n != self.n:
             self.groups.append([])
             self.n = n
-        z, e, _ = scene_fields(exp.scene, self.contact_threshold)
-        self.groups[-1].append(sphere_state(exp.scene, n, z, e))
+        self.groups[-1].append({"n": n, "captured": 1, **exp.scene.capture()})
+
+    def frame(self, exp, held: dict[str, Any]) -> dict[str, Any]:
+        """The frame (``sphere_state``) of a held capture (a held frame as it is)."""
+        if not held.get("captured"):
+            return held
+        at = SceneAt({k: v for k, v in held.items() if k not in ("n", "captured")}, exp.scene.contact)
+        z, e, _ = scene_fields(at, self.contact_threshold)
+        return sphere_state(at, int(held["n"]), z, e)
 
     def row(self, exp, row: dict[str, Any], fields: tuple) -> None:
         if row["r"] <= self.avalanche:
             return
         if exp.files is not None:
-            for frames in self.groups:
-                for frame in frames:
-                    exp.files.add_frame(frame)
+            for group in self.groups:
+                for held in group:
+                    exp.files.add_frame(self.frame(exp, held))
         self.groups.clear()
         self.n = -1
 
     def checkpoint(self) -> dict[str, Any]:
-        return {"frames": [list(group) for group in self.groups], "frames_n": self.n}
+        return {"frames": [_stacked(group) for group in self.groups], "frames_n": self.n}
 
     def restore(self, meta: dict[str, Any]) -> None:
         for group in meta.get("frames", []):
-            self.groups.append(group)
+            self.groups.append(_unstacked(group))
         self.n = meta.get("frames_n", -1)
+
+
+def _stacked(group: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """An interval's captures as one entry of a checkpoint: each array of theirs concatenated along
+    its first axis, with the lengths (a checkpoint writes each array as a file of its archive, 0.2 ms
+    each: 30 captures of 23 arrays took most of a checkpoint). A group that is not all captures
+    (frames of an earlier build's checkpoint) is kept as it is."""
+    if not group or not all(held.get("captured") for held in group):
+        return list(group)
+    keys = [k for k, v in group[0].items() if isinstance(v, np.ndarray)]
+    out: dict[str, Any] = {"stacked": 1, "scalars": [{k: v for k, v in held.items() if k not in keys} for held in group],
+                           "lengths": {k: [int(held[k].shape[0]) for held in group] for k in keys}}
+    for k in keys:
+        out[k] = np.concatenate([held[k] for held in group])
+    return [out]
+
+
+def _unstacked(group: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The captures of a ``_stacked`` group (another group as it is)."""
+    if len(group) != 1 or not group[0].get("stacked"):
+        return list(group)
+    st = group[0]
+    out = [dict(scalars) for scalars in st["scalars"]]
+    for k, lengths in st["lengths"].items():
+        for held, piece in zip(out, np.split(st[k], np.cumsum(lengths)[:-1])):
+            held[k] = piece
+    return out
