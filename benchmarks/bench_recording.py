@@ -63,8 +63,7 @@ def differences(a: Path, b: Path) -> list[str]:
                 if key != "summary" and not np.array_equal(np.asarray(value), np.asarray(other.attrs.get(key))):
                     found.append(f"{name}@{key}: differs")
         fa.visititems(visit)
-        if len(fa["frames"]) != len(fb["frames"]):
-            found.append("frames: not as many")
+        fb.visititems(lambda name, obj: None if name in fa else found.append(f"{name}: only in the second"))
     if (a / "extractions.csv").read_text() != (b / "extractions.csv").read_text():
         found.append("extractions.csv: differs")
     return found

@@ -13,7 +13,11 @@ one, a run in two of them, by its hash, counted once) and prints Markdown:
 * the model's band against the runs, per point: eq. 6 from the point's z̄_0 at z̄_c = mean ± one
   standard deviation of the measured z̄_c (a higher z̄_c, an earlier collapse), beside the measured
   n_c's mean ± sd and range, the share of runs whose n_c lies in the band, and each run's n_c less
-  eq. 6 at its own z̄_c (zero if z̄(n) follows eq. 5 to the collapse).
+  eq. 6 at its own z̄_c (zero if z̄(n) follows eq. 5 to the collapse);
+* with ``--difference COLUMN`` (one of the ``--by`` columns): per value of the other ``--by``
+  columns, the change of the mean z̄_c and n_c of the triggered runs from the lowest to the highest
+  value of COLUMN, with its standard error (sqrt(s1²/n1 + s2²/n2)) and their ratio, and the changes
+  of z̄_c pooled over the groups (weighted by their inverse variances).
 """
 
 from __future__ import annotations
@@ -115,11 +119,50 @@ def band_table(df: pd.DataFrame, by: list[str]) -> list[str]:
     return lines
 
 
+def difference_table(df: pd.DataFrame, by: list[str], column: str) -> list[str]:
+    others = [c for c in by if c != column]
+    head = others + [f"{column}: from", "to", "runs", "z̄_c: change ± standard error", "in standard errors",
+                     "n_c: change ± standard error", "in standard errors"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    changes = []
+    trig = df[(df.regime == "triggered") & df.z_c.notna() & df.n_c.notna()]
+    for key, g in (trig.groupby(others, sort=True) if others else [((), trig)]):
+        key = key if isinstance(key, tuple) else (key,)
+        values = sorted(g[column].unique())
+        if len(values) < 2:
+            continue
+        a, b = g[g[column] == values[0]], g[g[column] == values[-1]]
+        if len(a) < 2 or len(b) < 2:
+            continue
+        cells = [f"{k:g}" for k in key] + [f"{values[0]:g}", f"{values[-1]:g}", f"{len(a)} and {len(b)}"]
+        for q in ("z_c", "n_c"):
+            d = float(b[q].mean() - a[q].mean())
+            se = math.sqrt(a[q].var(ddof=1) / len(a) + b[q].var(ddof=1) / len(b))
+            digits = 3 if q == "z_c" else 1
+            cells += [f"{d:+.{digits}f} ± {se:.{digits}f}", f"{d / se:.1f}" if se > 0 else "-"]
+            if q == "z_c" and se > 0:
+                changes.append((d, se))
+        lines.append("| " + " | ".join(cells) + " |")
+    if len(changes) > 1:
+        w = [1 / se ** 2 for _, se in changes]
+        d = sum(wi * di for wi, (di, _) in zip(w, changes)) / sum(w)
+        se = 1 / math.sqrt(sum(w))
+        lines += ["", f"Pooled over the {len(changes)} groups: z̄_c changes by {d:+.3f} ± {se:.3f} "
+                  f"({d / se:.1f} standard errors)."]
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("csv", type=Path, nargs="+", help="catalogs exported by `tiltdem catalog FOLDER --csv FILE`")
     ap.add_argument("--by", nargs="+", default=["N0", "theta"], help="the columns that make a point")
+    ap.add_argument("--difference", metavar="COLUMN", help="one of the --by columns: the change of z̄_c and n_c "
+                    "from its lowest to its highest value, per value of the others")
     args = ap.parse_args(argv)
+    if args.difference is not None and args.difference not in args.by:
+        print(f"error: --difference {args.difference}: must be one of the --by columns ({' '.join(args.by)})",
+              file=sys.stderr)
+        return 2
     frames = []
     for path in args.csv:
         df = pd.read_csv(path)
@@ -141,6 +184,9 @@ def main(argv=None) -> int:
     if len(band) > 2:
         print("\nThe model's band: eq. 6 from the point's z̄_0 at its z̄_c ± sd, against the measured n_c\n")
         print("\n".join(band))
+    if args.difference is not None:
+        print(f"\nFrom the lowest to the highest {args.difference}, triggered runs\n")
+        print("\n".join(difference_table(done, args.by, args.difference)))
     return 0
 
 

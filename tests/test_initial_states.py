@@ -14,6 +14,7 @@ from tiltdem.config import AFTER_STAGE_FIELDS, STAGE_FIELDS, RunConfig
 from tiltdem.errors import ConfigError
 from tiltdem.protocol.experiment import Experiment, run_experiment
 from tiltdem.protocol.initial_states import InitialStates, initial_state_key
+from tiltdem.storage.checkpoint import read_checkpoint, read_checkpoint_meta
 
 # 90 spheres at 26 deg, short stages, 1 s intervals: an avalanche after a few extractions
 FAST = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, max_extractions=30,
@@ -82,6 +83,12 @@ def test_a_run_from_a_stored_initial_state_is_bit_identical(shared):
     assert "resumed" not in log
     with h5py.File(root / "seed2" / "run.h5") as h5:
         assert json.loads(h5.attrs["config"])["seed"] == 2
+    # the entry holds computed frames in checkpoint format 4, which builds before the captures read too
+    entry = store.folder / key
+    assert read_checkpoint_meta(entry)["format"] == 4
+    frames = read_checkpoint(entry)[3]
+    assert sum(map(len, frames)) > 0
+    assert all("contact_kind" in f and "captured" not in f for group in frames for f in group)
 
 
 def test_a_run_from_a_stored_state_resumes_after_a_crash(shared, tmp_path):

@@ -209,3 +209,24 @@ def test_frames_held_by_an_earlier_checkpoint_are_written_as_they_are():
     frames.restore({"frames": [[old]], "frames_n": 4})
     frames.row(Exp, {"r": 0.9}, ())
     assert Exp.files.frames == [old] and not frames.groups
+
+
+def test_a_run_whose_last_trace_write_fails_still_writes_its_summary(tmp_path, monkeypatch):
+    """The trace is written at each interval's end and at the run's end (Observer.finish): if that
+    write fails, the run is failed, says why in summary.json, and raises; the write is not tried twice."""
+    from tiltdem.storage.output import RunWriter
+
+    calls = []
+
+    def broken(self, trace):
+        calls.append(len(trace))
+        raise OSError("disk full")
+
+    exp = Experiment(RunConfig.build(**QUICK))
+    seen = exp.observe(Recorder())
+    monkeypatch.setattr(RunWriter, "add_trace", broken)
+    with pytest.raises(OSError, match="disk full"):
+        exp.run(tmp_path / "r")
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["status"] == "failed" and "OSError: disk full" in summary["error"]
+    assert len(calls) == 1 and seen.events[-1] == ("end", "failed")

@@ -623,7 +623,7 @@ class Scene:
     def capture(self) -> dict[str, Any]:
         """What the reading methods of this instant need, copied (``SceneAt`` reads it back): the
         spheres' positions, velocities, spins, last forces and torques, the pairs of the lists with
-        their last forces and springs, the floor's and plates' (0.1 ms at 372 spheres, against 3 ms
+        their last forces and springs, the floor's and plates' (0.26 ms at 90 spheres, against 2.4 ms
         to compute the contacts and fields: ``CollapseFrames`` captures and computes them only if
         the frames are written). Arrays and JSON scalars, so a checkpoint can hold it."""
         self.refresh_neighbours()

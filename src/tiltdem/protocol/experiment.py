@@ -256,7 +256,13 @@ class Experiment:
             self.clock.compile = wallclock.perf_counter() - self.clock.start
             self.clock.start = wallclock.perf_counter()
             self.clock.compiling = False
-        self.observers.finish()
+        failed_at_finish = None  # a completed run whose last writes failed: failed, and raised after the summary
+        try:
+            self.observers.finish()
+        except Exception as exc:  # the summary is still written (a failed or interrupted run raises its own error)
+            if status == "completed":
+                failed_at_finish = exc
+                status, error = "failed", f"{type(exc).__name__}: {exc}"
         times = {"wall_time": self.clock.wall(), "compile_time": self.clock.compile_total(), "resumes": self.resumes}
         summary = summarize(self.protocol, status, error, times)
         summary["initial_state"] = self.initial_state  # None: this run computed its stages
@@ -271,6 +277,8 @@ class Experiment:
             self.files.close(summary)
         self.observers.end(summary)
         self.files = None
+        if failed_at_finish is not None:
+            raise failed_at_finish
         return summary
 
     # ------------------------------------------------------------------ exact restarts

@@ -7,7 +7,8 @@ with the engine (a state resumes only under the kernels that made it): ``folder/
 a run folder holds at its n = 0 checkpoint:
 
 * ``checkpoint.npz``: the scene, the protocol's state (the n = 0 row, the settled pile) and the
-  observers' (collapse frames held), as ``storage.checkpoint`` writes it, less the RNG state;
+  observers' (the collapse frames held, computed), as ``storage.checkpoint`` writes it (its format
+  4, which builds before the frames were held as captures read too), less the RNG state;
 * ``run.h5``: the run file so far: the stages' trace, the n = 0 row and snapshot (and, for an
   instant avalanche, its frames);
 * ``stages.log``: the lines of run.log the stages wrote;
@@ -41,7 +42,7 @@ from ..errors import ConfigError
 from ..numerics import engine_fingerprint
 from ..storage.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from ..storage.output import write_json_atomic
-from .observers import Observer
+from .observers import CollapseFrames, Observer
 
 FORMAT = 1  # the entry's layout; it enters the key
 STATE = "state.json"
@@ -112,7 +113,11 @@ class InitialStates:
             meta = exp.checkpoint_meta(0)
             recent, frames = meta.pop("recent", []), meta.pop("frames", [])
             del meta["rng"]  # every run seeds its own: the stages draw nothing from it
-            write_checkpoint(tmp, exp.scene.state(), meta, recent, frames)
+            # the held frames computed (once per point): the entry an earlier build with this engine wrote and reads
+            held = exp.observers.find(CollapseFrames)
+            if held is not None:
+                frames = held.computed_groups(exp)
+            write_checkpoint(tmp, exp.scene.state(), meta, recent, frames, format=4)
             exp.files.h5.flush()
             shutil.copyfile(exp.files.folder / "run.h5", tmp / "run.h5")
             with open(exp.files.folder / "run.log", "rb") as f:

@@ -5,7 +5,8 @@ A checkpoint holds the scene's state (``Scene.state()``: the fields of the engin
 tangential springs of every sphere-sphere, floor and fence contact, the neighbour lists and their
 reference positions, the step counters, the energy balance's accumulators, so that a resumed run
 continues the same totals), the extraction RNG's state, the table rows so far, the snapshots and
-collapse frames still held in memory, the config, its hash, the tiltdem version and the engine
+collapse frames still held in memory (the frames as the scene's captures,
+``observers.states.CollapseFrames``), the config, its hash, the tiltdem version and the engine
 fingerprint (a resume needs the same engine: ``numerics.engine_fingerprint``). It is a NumPy ``.npz``
 (no pickle): arrays by name, plus one JSON string ``meta``. Written to ``checkpoint.npz.tmp`` and
 renamed, so a kill at any moment leaves either the old or the new checkpoint, never half of one.
@@ -25,9 +26,13 @@ import numpy as np
 
 from ..errors import ConfigError
 
-# 4: sleeping spheres ("sleep.*"), counts.sphere_steps; 3: the state as named bundles ("spheres.pos", ...;
-# engine.state.SAVED); 2: energy accumulators
-FORMAT = 4
+# 5: the collapse frames held as the captures of each interval, stacked (observers.states); 4: sleeping
+# spheres ("sleep.*"), counts.sphere_steps; 3: the state as named bundles ("spheres.pos", ...;
+# engine.state.SAVED); 2: energy accumulators. This build reads 4 and 5 (a 4 holds computed frames,
+# which it writes as they are) and writes 5, or 4 where every held frame is a computed one (the
+# initial-state stores, which an earlier build with the same engine may read).
+FORMAT = 5
+READS = (4, 5)
 NAME = "checkpoint.npz"
 
 
@@ -55,8 +60,9 @@ def _damaged(path: Path, exc: Exception) -> CheckpointError:
 def _checked_meta(data, path: Path) -> dict[str, Any]:
     """The JSON meta of an open checkpoint, refused if it is of another format."""
     meta = json.loads(str(data["meta"]))
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads {FORMAT}")
+    if meta.get("format") not in READS:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format')}, this tiltdem reads "
+                              f"{' and '.join(str(f) for f in READS)}")
     return meta
 
 
@@ -98,11 +104,13 @@ def _unpack_states(prefix: str, meta: list[dict], data) -> list[dict[str, Any]]:
 
 
 def write_checkpoint(folder: Path, scene_state: dict[str, np.ndarray], meta: dict[str, Any],
-                     recent: list[dict[str, Any]], frames: list[list[dict[str, Any]]]) -> Path:
-    """Write ``folder/checkpoint.npz`` atomically."""
+                     recent: list[dict[str, Any]], frames: list[list[dict[str, Any]]], format: int = FORMAT) -> Path:
+    """Write ``folder/checkpoint.npz`` atomically (``format`` 4 only if ``frames`` are computed frames)."""
+    if format not in READS:
+        raise ValueError(f"format = {format}: this tiltdem writes {' or '.join(str(f) for f in READS)}")
     arrays: dict[str, np.ndarray] = {f"scene__{k}": v for k, v in scene_state.items()}
     meta = dict(meta)
-    meta["format"] = FORMAT
+    meta["format"] = format
     meta["recent"] = _pack_states("recent", recent, arrays)
     meta["frames"] = [_pack_states(f"frames{g}_", group, arrays) for g, group in enumerate(frames)]
     arrays["meta"] = np.array(json.dumps(meta))

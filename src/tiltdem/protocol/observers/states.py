@@ -110,6 +110,11 @@ class CollapseFrames(Observer):
         z, e, _ = scene_fields(at, self.contact_threshold)
         return sphere_state(at, int(held["n"]), z, e)
 
+    def computed_groups(self, exp) -> list[list[dict[str, Any]]]:
+        """The held frames computed, per interval (``checkpoint()``'s "frames" as a checkpoint of
+        format 4 holds them)."""
+        return [[self.frame(exp, held) for held in group] for group in self.groups]
+
     def row(self, exp, row: dict[str, Any], fields: tuple) -> None:
         if row["r"] <= self.avalanche:
             return

@@ -20,30 +20,38 @@ class ExtractionTable(Observer):
 class Trace(Observer):
     """The scene's trace (t, E_kinetic, N_active and, with ``energy_balance``, the energy terms;
     every ``trace_interval``) into ``run.h5/trace``. The rows are taken from the scene every chunk
-    (its buffer holds one chunk) and written once per stage and extraction interval, at its end (and
-    at the run's end, whatever ends it): one write of the run file per interval instead of one per
-    chunk, which took 4-5 ms each (12 % of a 90-sphere run's wall time, 4 % at 372 spheres,
-    docs/performance.md). A checkpoint comes after an interval's end, so it never misses a row."""
+    (its buffer holds one chunk) and written at the end of each stage and extraction interval, when
+    ``HELD_ROWS`` are held, and at the run's end, whatever ends it (a failed or interrupted run's
+    trace then goes to its last sample, not to its last chunk): a write of the run file per interval
+    instead of one per chunk, which took 4-5 ms each (docs/performance.md, "What records a run"). A
+    checkpoint comes after an interval's end, so it never misses a row."""
+
+    HELD_ROWS = 4096  # rows held at most before they are written (a long interval: 41 s at 0.01 s)
 
     def __init__(self):
         self.held: list = []  # rows taken from the scene, not yet written
+        self.n_held = 0
 
     def chunk(self, exp, n: int, stage: str) -> None:
         self._take(exp)
+        if self.n_held >= self.HELD_ROWS:
+            self._write(exp)
 
     def stage_end(self, exp, n: int, stage: str) -> None:
+        self._take(exp)
         self._write(exp)
 
     def finish(self, exp) -> None:
+        self._take(exp)
         self._write(exp)
 
     def _take(self, exp) -> None:
         rows = exp.scene.take_trace()
         if len(rows):
             self.held.append(rows)
+            self.n_held += len(rows)
 
     def _write(self, exp) -> None:
-        self._take(exp)
-        if exp.files is not None and self.held:
-            exp.files.add_trace(self.held[0] if len(self.held) == 1 else np.concatenate(self.held))
-        self.held = []
+        held, self.held, self.n_held = self.held, [], 0  # emptied first: a failed write is not tried again
+        if exp.files is not None and held:
+            exp.files.add_trace(held[0] if len(held) == 1 else np.concatenate(held))
