@@ -7,8 +7,8 @@ with the engine (a state resumes only under the kernels that made it): ``folder/
 a run folder holds at its n = 0 checkpoint:
 
 * ``checkpoint.npz``: the scene, the protocol's state (the n = 0 row, the settled pile) and the
-  observers' (the collapse frames held, computed), as ``storage.checkpoint`` writes it (its format
-  4, which builds before the frames were held as captures read too), less the RNG state;
+  observers' (the collapse frames held, computed), as ``storage.checkpoint`` writes it, in its
+  format 4 (which builds from before the frames were held as captures read too), less the RNG state;
 * ``run.h5``: the run file so far: the stages' trace, the n = 0 row and snapshot (and, for an
   instant avalanche, its frames);
 * ``stages.log``: the lines of run.log the stages wrote;
