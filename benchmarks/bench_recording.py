@@ -25,10 +25,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 HERE = Path(__file__).resolve().parent.parent / "src"
+sys.path.insert(0, str(HERE))
 
 
 def run(src: Path, args, out: Path) -> float:
@@ -45,25 +45,18 @@ def run(src: Path, args, out: Path) -> float:
 
 
 def differences(a: Path, b: Path) -> list[str]:
-    """What differs between two run folders' run.h5 and extractions.csv (the summaries' times left out)."""
-    found = []
-    with h5py.File(a / "run.h5") as fa, h5py.File(b / "run.h5") as fb:
-        def visit(name, obj):
-            other = fb.get(name)
-            if other is None:
-                found.append(f"{name}: only in the first")
-                return
-            if isinstance(obj, h5py.Dataset):
-                x, y = obj[()], other[()]
-                same = x.shape == y.shape and (np.array_equal(x, y, equal_nan=True) if x.dtype.kind == "f"
-                                               else np.array_equal(x, y))
-                if not same:
-                    found.append(f"{name}: differs")
-            for key, value in obj.attrs.items():
-                if key != "summary" and not np.array_equal(np.asarray(value), np.asarray(other.attrs.get(key))):
-                    found.append(f"{name}@{key}: differs")
-        fa.visititems(visit)
-        fb.visititems(lambda name, obj: None if name in fa else found.append(f"{name}: only in the second"))
+    """What differs between two run folders' run.h5 (``storage.output.run_file_contents``: every
+    dataset and attribute but the summary, whose times differ) and extractions.csv."""
+    from tiltdem.storage.output import run_file_contents
+
+    da, db = run_file_contents(a / "run.h5"), run_file_contents(b / "run.h5")
+    found = [f"{k}: only in the {'first' if k in da else 'second'}" for k in sorted(set(da) ^ set(db))]
+    for k in sorted(set(da) & set(db)):
+        x, y = np.asarray(da[k]), np.asarray(db[k])
+        same = x.shape == y.shape and (np.array_equal(x, y, equal_nan=True) if x.dtype.kind == "f"
+                                       else np.array_equal(x, y))
+        if not same:
+            found.append(f"{k}: differs")
     if (a / "extractions.csv").read_text() != (b / "extractions.csv").read_text():
         found.append("extractions.csv: differs")
     return found

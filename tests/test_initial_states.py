@@ -15,6 +15,7 @@ from tiltdem.errors import ConfigError
 from tiltdem.protocol.experiment import Experiment, run_experiment
 from tiltdem.protocol.initial_states import InitialStates, initial_state_key
 from tiltdem.storage.checkpoint import read_checkpoint, read_checkpoint_meta
+from tiltdem.storage.output import run_file_contents
 
 # 90 spheres at 26 deg, short stages, 1 s intervals: an avalanche after a few extractions
 FAST = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3, interval=1.0, max_extractions=30,
@@ -22,29 +23,10 @@ FAST = dict(scale=1, theta=26.0, settle_time=0.5, shake_time=0.5, rest_time=0.3,
 TIMES = ("wall_time", "compile_time", "checkpoints", "checkpoint_time", "initial_state")
 
 
-def _datasets(h5) -> dict:
-    """Every dataset of a run file by path, and every attribute but the summary (its times differ)."""
-    out = {}
-
-    def visit(name, obj):
-        if isinstance(obj, h5py.Dataset):
-            out[name] = obj[()]
-        for key, value in obj.attrs.items():
-            if key != "summary":
-                out[f"{name}@{key}"] = value
-
-    h5.visititems(visit)
-    for key, value in h5.attrs.items():
-        if key != "summary":
-            out[f"@{key}"] = value
-    return out
-
-
 def assert_same_folders(a, b, skip: tuple[str, ...] = ()) -> None:
     """Two run folders hold the same results, bit for bit: every dataset and attribute of run.h5,
     extractions.csv, and every field of the summary but times and the initial state's origin."""
-    with h5py.File(a / "run.h5") as ha, h5py.File(b / "run.h5") as hb:
-        da, db = _datasets(ha), _datasets(hb)
+    da, db = run_file_contents(a / "run.h5"), run_file_contents(b / "run.h5")
     assert sorted(da) == sorted(db)
     for key in da:
         np.testing.assert_array_equal(da[key], db[key], err_msg=key)

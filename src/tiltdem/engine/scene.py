@@ -635,7 +635,9 @@ class Scene:
         for name in CAPTURED_PAIRS:
             out["pairs_" + name] = getattr(pr, name)[:m].copy()
         for name in CAPTURED_WALLS:
-            out["walls_" + name] = getattr(w, name)[:c].copy() if name.startswith("cand") else getattr(w, name).copy()
+            out["walls_" + name] = getattr(w, name).copy()
+        for name in CAPTURED_CANDIDATES:
+            out["walls_" + name] = getattr(w, name)[:c].copy()
         return out
 
     @staticmethod
@@ -649,7 +651,8 @@ class Scene:
 CAPTURED_SPHERES = ("pos", "vel", "omega", "radius", "active", "force", "torque")
 CAPTURED_PAIRS = ("i", "j", "fn", "ft", "shear")
 CAPTURED_WALLS = ("floor_z", "floor_fn", "floor_ft", "floor_shear", "box_lo", "box_hi", "plate_fn", "plate_ft",
-                  "plate_shear", "cand_s", "cand_p")
+                  "plate_shear")
+CAPTURED_CANDIDATES = ("cand_s", "cand_p")  # the (sphere, plate) candidates in use
 
 
 def contacts_of(sp, pr, w, n_pairs: int, has_floor: bool, contact: ContactLaw) -> Contacts:
@@ -707,18 +710,12 @@ class SceneAt:
         self.has_floor = bool(captured["has_floor"])
         self.spheres = SimpleNamespace(**{k: captured["spheres_" + k] for k in CAPTURED_SPHERES})
         self.pairs = SimpleNamespace(**{k: captured["pairs_" + k] for k in CAPTURED_PAIRS})
-        self.walls = SimpleNamespace(**{k: captured["walls_" + k] for k in CAPTURED_WALLS})
+        self.walls = SimpleNamespace(**{k: captured["walls_" + k] for k in CAPTURED_WALLS + CAPTURED_CANDIDATES})
         self.n_pairs = int(self.pairs.i.shape[0])
 
-    pos = property(lambda self: self.spheres.pos)
-    radius = property(lambda self: self.spheres.radius)
-    active = property(lambda self: self.spheres.active)
-    force = property(lambda self: self.spheres.force)
-    torque = property(lambda self: self.spheres.torque)
-    ids = property(lambda self: np.flatnonzero(self.spheres.active))
-    positions = property(lambda self: self.spheres.pos[self.spheres.active == 1].copy())
-    velocities = property(lambda self: self.spheres.vel[self.spheres.active == 1].copy())
-    spins = property(lambda self: self.spheres.omega[self.spheres.active == 1].copy())
+    # Scene's own reading methods, on the captured bundles
+    pos, radius, active, force, torque = Scene.pos, Scene.radius, Scene.active, Scene.force, Scene.torque
+    ids, positions, velocities, spins, plates = Scene.ids, Scene.positions, Scene.velocities, Scene.spins, Scene.plates
 
     def contacts(self) -> Contacts:
         return contacts_of(self.spheres, self.pairs, self.walls, self.n_pairs, self.has_floor, self.contact)
@@ -727,8 +724,6 @@ class SceneAt:
         w = self.walls
         return self.pairs.i.copy(), self.pairs.j.copy(), w.cand_s.copy(), w.cand_p.copy()
 
-    def plates(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.walls.box_lo.copy(), self.walls.box_hi.copy()
 
 
 def _check(ok: bool, name: str, value, rule: str) -> None:

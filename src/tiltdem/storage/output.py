@@ -121,6 +121,25 @@ def stored_config(folder: Path) -> dict[str, Any]:
         return json.loads(h5.attrs["config"])
 
 
+def run_file_contents(path: Path) -> dict[str, Any]:
+    """Every dataset of a run file (``run.h5``) by its path, and every attribute but the summary (its
+    times differ from run to run) as ``path@name``: what two runs with the same results share."""
+    out: dict[str, Any] = {}
+    with h5py.File(path) as h5:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = obj[()]
+            for key, value in obj.attrs.items():
+                if key != "summary":
+                    out[f"{name}@{key}"] = value
+
+        h5.visititems(visit)
+        for key, value in h5.attrs.items():
+            if key != "summary":
+                out[f"@{key}"] = value
+    return out
+
+
 def clear_run_folder(folder: Path) -> None:
     """Delete a run folder and everything in it (figures, movies, ParaView files too); refuses
     (ConfigError) a folder that is not a run folder."""

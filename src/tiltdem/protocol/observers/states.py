@@ -106,7 +106,7 @@ class CollapseFrames(Observer):
         """The frame (``sphere_state``) of a held capture (a held frame as it is)."""
         if not held.get("captured"):
             return held
-        at = SceneAt({k: v for k, v in held.items() if k not in ("n", "captured")}, exp.scene.contact)
+        at = SceneAt(held, exp.scene.contact)  # it reads the capture's keys, not "n" and "captured"
         z, e, _ = scene_fields(at, self.contact_threshold)
         return sphere_state(at, int(held["n"]), z, e)
 

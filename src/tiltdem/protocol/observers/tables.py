@@ -30,28 +30,21 @@ class Trace(Observer):
 
     def __init__(self):
         self.held: list = []  # rows taken from the scene, not yet written
-        self.n_held = 0
 
     def chunk(self, exp, n: int, stage: str) -> None:
-        self._take(exp)
-        if self.n_held >= self.HELD_ROWS:
+        self.held.append(exp.scene.take_trace())
+        if sum(map(len, self.held)) >= self.HELD_ROWS:
             self._write(exp)
 
     def stage_end(self, exp, n: int, stage: str) -> None:
-        self._take(exp)
         self._write(exp)
 
     def finish(self, exp) -> None:
-        self._take(exp)
         self._write(exp)
 
-    def _take(self, exp) -> None:
-        rows = exp.scene.take_trace()
-        if len(rows):
-            self.held.append(rows)
-            self.n_held += len(rows)
-
     def _write(self, exp) -> None:
-        held, self.held, self.n_held = self.held, [], 0  # emptied first: a failed write is not tried again
-        if exp.files is not None and held:
-            exp.files.add_trace(held[0] if len(held) == 1 else np.concatenate(held))
+        """Write what is held and what the scene holds now."""
+        held, self.held = [*self.held, exp.scene.take_trace()], []  # emptied first: a failed write is not tried again
+        rows = np.concatenate(held)
+        if exp.files is not None and len(rows):
+            exp.files.add_trace(rows)
