@@ -131,8 +131,10 @@ def gpu_rates(cfg, scene, r: int, target: float, threads: int, fewest: int = 20)
     cuda.synchronize()
     kernel_s = time.perf_counter() - t0
     done = dev[-1].copy_to_host()[:, K.O_DONE]  # a replica that stopped early (a rebuild) did fewer
+    launcher = B.Launcher()  # as an ensemble launches: into host buffers kept from the launch before
+    B.pack(scenes, [steps] * r, launcher.buffers)
     t0 = time.perf_counter()
-    out = B.advance_round(scenes, [steps] * r, threads)
+    out = launcher(scenes, [steps] * r, threads)
     round_s = time.perf_counter() - t0
     return {"R": r, "N0": n, "steps": steps, "all_steps_done": bool((done == steps).all()),
             "kernel_particle_steps_per_s": float(done.sum()) * n / kernel_s,
@@ -140,9 +142,11 @@ def gpu_rates(cfg, scene, r: int, target: float, threads: int, fewest: int = 20)
             "pack_s": pack_s, "upload_s": upload_s, "kernel_s": kernel_s, "round_s": round_s}
 
 
-def host_costs(cfg, scene, r: int) -> dict:
+def host_costs(cfg, scene, r: int, rounds: int = 3) -> dict:
     """What a launch costs the host for ``r`` replicas of ``scene``, without a GPU: preparing the
-    lists, packing (twice: the first touches fresh memory) and unpacking [s], and the bytes packed."""
+    lists, packing and unpacking [s], and the bytes packed. The pack is timed into fresh arrays (the
+    first call, then the fastest of ``rounds`` more) and into the buffers an ensemble keeps
+    (``batch.Buffers``, filled once before: what every launch but the first costs), alternately."""
     from tiltdem.ensemble import batch as B
 
     scenes = copies(cfg, scene, r)
@@ -151,13 +155,22 @@ def host_costs(cfg, scene, r: int) -> dict:
         B.prepare(sc)
     t1 = time.perf_counter()
     B.pack(scenes, [500] * r)
-    t2 = time.perf_counter()
-    batch = B.pack(scenes, [500] * r)
-    t3 = time.perf_counter()
+    first = time.perf_counter() - t1
+    kept = B.Buffers()
+    B.pack(scenes, [500] * r, kept)
+    fresh, reused = [], []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        B.pack(scenes, [500] * r)
+        fresh.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        batch = B.pack(scenes, [500] * r, kept)
+        reused.append(time.perf_counter() - t)
+    t = time.perf_counter()
     B.unpack(batch, scenes)
-    t4 = time.perf_counter()
-    return {"R": r, "N0": scene.n_spheres, "prepare_s": t1 - t0, "pack_first_s": t2 - t1, "pack_s": t3 - t2,
-            "unpack_s": t4 - t3, "megabytes": sum(a.nbytes for a in batch.arrays()) / 1e6,
+    unpack = time.perf_counter() - t
+    return {"R": r, "N0": scene.n_spheres, "prepare_s": t1 - t0, "pack_first_s": first, "pack_fresh_s": min(fresh),
+            "pack_s": min(reused), "unpack_s": unpack, "megabytes": sum(a.nbytes for a in batch.arrays()) / 1e6,
             "launch_particle_steps": 500 * r * scene.n_spheres}
 
 
@@ -201,8 +214,9 @@ def main(argv=None) -> int:
             cfg, sc = settled(SCALES[n0], 2000)
             for r in (1, 10, 100, 256):
                 h = host_costs(cfg, sc, r)
-                say(f"N0 = {n0}, R = {r}: prepare {h['prepare_s']:.3f} s, pack {h['pack_s']:.3f} s (first "
-                    f"{h['pack_first_s']:.3f} s), unpack {h['unpack_s']:.3f} s, {h['megabytes']:.0f} MB; the launch "
+                say(f"N0 = {n0}, R = {r}: prepare {h['prepare_s']:.3f} s, pack {h['pack_s']:.3f} s into kept "
+                    f"buffers (into fresh arrays {h['pack_fresh_s']:.3f} s, the first {h['pack_first_s']:.3f} s; fastest of 3), "
+                    f"unpack {h['unpack_s']:.3f} s, {h['megabytes']:.0f} MB; the launch "
                     f"is {h['launch_particle_steps']:.3g} particle-steps: the host alone caps a round at "
                     f"{h['launch_particle_steps'] / (h['prepare_s'] + h['pack_s'] + h['unpack_s']) / 1e6:.0f} M/s")
         return 0

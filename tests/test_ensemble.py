@@ -66,6 +66,11 @@ def simulator_checks(steps: int = 24) -> dict:
     cpu2.impose_velocity([ids[3]], (0.0, 0.0, 0.5), remove_above=float(cpu2.positions[ids[3], 2]) + 1e-6)
     one_round = copy()
     first = B.advance_round([one_round], [steps], threads_per_block=32)[0]  # stops after the removals' step
+    kept = copy()  # launched through an ensemble's Launcher: its later launches pack into kept buffers
+    launcher, left, launches = B.Launcher(), steps, 0
+    while left > 0:
+        left -= launcher([kept], [left], 32)[0][0]
+        launches += 1
     t0 = time.time()
     out12 = B.advance([dev1, dev2], [steps, steps], threads_per_block=32)
     out3 = B.advance([dev3], [steps], threads_per_block=64)
@@ -100,7 +105,9 @@ def simulator_checks(steps: int = 24) -> dict:
             "first_round": [*first, int(one_round.counts.rebuild[0])],
             "one": compare(dev1, ref), "two": compare(dev2, cpu2), "block64": compare(dev3, ref),
             "blocks_same_bits": bool(np.array_equal(dev1.spheres.pos, dev3.spheres.pos)
-                                     and np.array_equal(dev1.spheres.force, dev3.spheres.force))}
+                                     and np.array_equal(dev1.spheres.force, dev3.spheres.force)),
+            "kept_buffers_same_bits": [launches, all(np.array_equal(a, b, equal_nan=True) for a, b in
+                                                     zip(kept.state().values(), dev1.state().values()))]}
 
 
 @pytest.fixture(scope="module")
@@ -132,6 +139,11 @@ def test_device_stops_for_the_lists_and_returns_every_step(simulated):
 
 def test_device_bits_do_not_depend_on_the_block_size(simulated):
     assert simulated["blocks_same_bits"]
+
+
+def test_launches_into_kept_buffers_give_the_same_bits(simulated):
+    launches, same = simulated["kept_buffers_same_bits"]
+    assert launches >= 2 and same  # the first launch stops after the removals' step: the later ones reuse the buffers
 
 
 # ---------------------------------------------------------------------- the coordinator, on the CPU
@@ -224,6 +236,33 @@ def test_warnings_of_runs_in_threads_go_to_their_own_run():
     finally:
         warnings.showwarning = shown
     assert logs == {"a": ["warning: UserWarning: from a"], "b": ["warning: UserWarning: from b"]}
+
+
+def test_packing_into_kept_buffers_gives_the_fresh_pack():
+    # an ensemble packs every launch into the same buffers (batch.Buffers): a wider launch, then a
+    # narrower one with other pair counts, then a wider one again must each give the fresh arrays,
+    # zero padding of the pair rows included, whatever the buffers held before
+    from tiltdem.ensemble import batch as B
+    from tiltdem.protocol.setup import build_scene
+
+    scenes = []
+    for steps in (300, 900, 1500):
+        sc, _ = build_scene(RunConfig.build(scale=1))
+        sc.run(steps=steps)
+        B.prepare(sc)
+        scenes.append(sc)
+    scenes[1].remove(scenes[1].ids[:7])  # fewer pairs than the others
+    B.prepare(scenes[1])
+    kept = B.Buffers()
+    for group in ([0, 2], [2, 1], [1], [0, 1, 2]):
+        picked = [scenes[r] for r in group]
+        steps = [10 + r for r in group]
+        fresh, reused = B.pack(picked, steps), B.pack(picked, steps, kept)
+        for name in fresh.__dataclass_fields__:
+            if name != "contrib":  # scratch the kernel writes before it reads it
+                a, b = getattr(fresh, name), getattr(reused, name)
+                assert a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), (group, name)
+                assert b.flags.c_contiguous, name
 
 
 def test_pack_then_unpack_leaves_a_scene_as_it_was():

@@ -10,12 +10,14 @@ more than skin/2), as the CPU loop rebuilds before its next step. So a replica's
 CPU step's, up to the rounding of the device's arithmetic (its own fused multiply-adds).
 
 Packing the whole state at every launch costs host time and transfers (measured by
-``benchmarks/bench_gpu.py``); keeping it on the device between launches is the next step once a GPU
-has measured it.
+``benchmarks/bench_gpu.py``). An ensemble packs into host arrays it keeps from launch to launch
+(``Buffers``, through its ``Launcher``), so a launch copies but does not allocate; keeping the state
+on the device between launches is the next step once a GPU has measured it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,19 +98,41 @@ WRITTEN = ("pos", "vel", "omega", "force", "torque", "active", "removed_step", "
            "plate_fn", "plate_ft", "trace_rows", "out")
 
 
-def _stack(arrays: list[np.ndarray], rows: int | None = None) -> np.ndarray:
-    """Arrays of one shape but their first axis (at most ``rows``) stacked, zero-padded to ``rows``."""
-    if rows is None and all(a.shape == arrays[0].shape for a in arrays):
-        return np.stack(arrays)  # the per-sphere arrays: one copy
-    rows = max(a.shape[0] for a in arrays) if rows is None else rows
-    out = np.zeros((len(arrays), rows) + arrays[0].shape[1:], dtype=arrays[0].dtype)
+class Buffers:
+    """Host arrays for packed batches, kept from one launch to the next: a pack writes into them
+    instead of allocating its hundreds of megabytes (and paying their first-touch page faults) every
+    launch. Each array handed out is a C-contiguous prefix of a kept flat buffer, which grows by a
+    quarter when a launch needs more. What one launch packed is overwritten by the next pack."""
+
+    def __init__(self):
+        self._flat: dict[str, np.ndarray] = {}
+
+    def array(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """An uninitialised array of ``shape`` and ``dtype`` for the field ``name``."""
+        size = math.prod(shape)
+        flat = self._flat.get(name)
+        if flat is None or flat.dtype != np.dtype(dtype) or flat.size < size:
+            flat = np.empty(size + size // 4, dtype=dtype)
+            self._flat[name] = flat
+        return flat[:size].reshape(shape)
+
+
+def _stack(arrays: list[np.ndarray], out: np.ndarray) -> np.ndarray:
+    """Arrays of one shape but their first axis stacked into ``out`` (replica first): each array's
+    first ``out.shape[1]`` rows, the rest of its row block zero."""
+    rows = out.shape[1]
+    if all(a.shape == out.shape[1:] for a in arrays):
+        return np.stack(arrays, out=out)  # the per-sphere arrays: one copy
     for r, a in enumerate(arrays):
-        out[r, :a.shape[0]] = a[:rows]
+        k = min(a.shape[0], rows)
+        out[r, :k] = a[:k]
+        out[r, k:] = 0
     return out
 
 
-def pack(scenes: list, steps: list[int]) -> Batch:
-    """The state of ``scenes`` (one size and plate count, lists up to date) for ``steps`` steps each."""
+def pack(scenes: list, steps: list[int], buffers: Buffers | None = None) -> Batch:
+    """The state of ``scenes`` (one size and plate count, lists up to date) for ``steps`` steps each,
+    in ``buffers`` (fresh arrays without)."""
     n = scenes[0].n_spheres
     p = scenes[0].walls.box_lo.shape[0]
     for sc in scenes:
@@ -142,8 +166,12 @@ def pack(scenes: list, steps: list[int]) -> Batch:
     w = [sc.walls for sc in scenes]
     sx = [sc.scratch for sc in scenes]
 
+    buffers = buffers if buffers is not None else Buffers()
+
     def field(items, name, rows=None):
-        return _stack([getattr(x, name) for x in items], rows)
+        arrays = [getattr(x, name) for x in items]
+        shape = arrays[0].shape if rows is None else (rows,) + arrays[0].shape[1:]
+        return _stack(arrays, buffers.array(name, (R,) + shape, arrays[0].dtype))
 
     return Batch(
         fpar=fpar, ipar=ipar, coef=np.stack([sc.params.coef for sc in scenes]),
@@ -219,17 +247,29 @@ def launch(batch: Batch, threads_per_block: int) -> None:
     kern[len(batch.ipar), threads_per_block](*dev)
     for name, d in zip(names, dev):
         if name in WRITTEN:
-            setattr(batch, name, d.copy_to_host())
+            d.copy_to_host(getattr(batch, name))  # into the packed array (a kept buffer)
 
 
-def advance_round(scenes: list, steps: list[int], threads_per_block: int = 128) -> list[tuple[int, int, int]]:
+def advance_round(scenes: list, steps: list[int], threads_per_block: int = 128,
+                  buffers: Buffers | None = None) -> list[tuple[int, int, int]]:
     """One launch: every scene up to ``steps`` steps (fewer where its lists must be rebuilt, or it
-    became unstable). Returns per scene (done, why, detail)."""
+    became unstable), packed into ``buffers`` (fresh arrays without). Returns per scene (done, why, detail)."""
     for sc in scenes:
         prepare(sc)
-    batch = pack(scenes, steps)
+    batch = pack(scenes, steps, buffers)
     launch(batch, threads_per_block)
     return unpack(batch, scenes)
+
+
+class Launcher:
+    """``advance_round`` with the host buffers kept from launch to launch (one per ensemble: its
+    launches are one at a time, and each unpacks before the next packs)."""
+
+    def __init__(self):
+        self.buffers = Buffers()
+
+    def __call__(self, scenes: list, steps: list[int], threads_per_block: int = 128) -> list[tuple[int, int, int]]:
+        return advance_round(scenes, steps, threads_per_block, self.buffers)
 
 
 def advance(scenes: list, steps: list[int], threads_per_block: int = 128) -> list[tuple[int, int, int]]:

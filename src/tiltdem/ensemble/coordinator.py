@@ -60,9 +60,11 @@ class EnsembleStats:
 class Ensemble:
     """The meeting point of the runs that step together (one per device; thread-safe)."""
 
-    def __init__(self, threads_per_block: int = 128, advance_round=B.advance_round):
+    def __init__(self, threads_per_block: int = 128, advance_round=None):
         self.threads_per_block = int(threads_per_block)
-        self._advance_round = advance_round
+        # one launch: (scenes, steps, threads per block) -> [(done, why, detail)]; by default on the
+        # device, packing into host buffers this ensemble keeps (batch.Launcher)
+        self._advance_round = advance_round if advance_round is not None else B.Launcher()
         self._cond = threading.Condition()
         self._members = 0
         self._away = 0  # members stepping on the CPU: the others do not wait for them
