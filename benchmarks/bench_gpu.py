@@ -115,7 +115,7 @@ def gpu_rates(cfg, scene, r: int, target: float, threads: int, fewest: int = 20)
     for sc in scenes:
         B.prepare(sc)
     t0 = time.perf_counter()
-    batch = B.pack(scenes, [steps] * r)
+    batch = B.pack(scenes, [steps] * r)  # into fresh arrays, as an ensemble's first launch
     pack_s = time.perf_counter() - t0
     kern = K.advance_kernel()
     t0 = time.perf_counter()

@@ -6,17 +6,19 @@
 
 The runs count a lateral contact (sphere-sphere or sphere-fence, never the floor) while its overlap
 δ > 0 (``contact_threshold`` = 0, docs/physics.md). The overlaps are tiny: a ping-pong ball weighs
-0.029 N and k_n = 10^4 N/m, so a contact carrying one weight overlaps by 3 µm, and most carry far
-less. ``--collect`` reads, for every done triggered run of a catalog (its folders under the sweep
+0.029 N and k_n = 10^4 N/m, so a contact carrying one weight overlaps by 3 µm (the median lateral
+overlap of these runs is 1.4-3.8 µm). ``--collect`` reads, for every done triggered run of a catalog (its folders under the sweep
 folder, which stay out of git), the stored states at n = 0 (z̄_0) and at the end of interval
-n_s − 1 (z̄_c), counts each state's contacts again with δ > threshold for the thresholds below, and
-writes one row per run and threshold. At threshold 0 it must give the runs' own z̄_0 and z̄_c to
+n_s − 1 (z̄_c), counts each state's contacts again with δ > threshold for the thresholds below
+(over the spheres inside, an extracted sphere still rising left out, as the runs do), and writes one
+row per run and threshold. At threshold 0 it must give the runs' own z̄_0 and z̄_c to
 the bit (checked: the stored contacts are the ones the run counted).
 
 Printed per threshold: z̄_0 at 846 spheres, 20°; the pooled z̄_c over N0 > 90 and θ > 18° with its
-95 % confidence interval (``summarize.py``'s rule); the change of z̄_c from 20° to 24° (per N0,
-pooled by inverse variance); and eq. 6's n_c from each point's z̄_0 and mean z̄_c at that threshold
-against the measured n_c (which no threshold changes: the regimes count spheres, not contacts).
+95 % confidence interval (``summarize.py``'s rule); the change of z̄_c from the lowest to the highest
+θ (20° to 24° here) per N0 with its standard error, and pooled by inverse variance; and eq. 6's
+n_c from each point's z̄_0 and mean z̄_c at that threshold against the measured n_c (which no
+threshold changes: the regimes count spheres, not contacts).
 """
 
 from __future__ import annotations
@@ -41,9 +43,10 @@ THRESHOLDS = (0.0, 1e-7, 1e-6, 3e-6, 1e-5, 3e-5)
 FLOOR = 1  # contact kind of the floor (storage.output: 0 sphere-sphere, 1 floor, 2 fence plate)
 
 
-def z_mean(state, threshold: float) -> float:
+def z_mean(state, threshold: float, extracted=()) -> float:
     """Mean lateral coordination of the spheres inside in a stored state, a contact counted while its
-    overlap exceeds ``threshold`` [m] (a contact with a sphere outside counts for the one inside)."""
+    overlap exceeds ``threshold`` [m] (a contact with a sphere outside counts for the one inside).
+    ``extracted``: the ids extracted so far; one still there is rising, and the runs leave it out."""
     c = state.contacts
     use = (c.kind != FLOOR) & (c.overlap > threshold)
     where = {int(k): q for q, k in enumerate(state.id)}
@@ -52,7 +55,8 @@ def z_mean(state, threshold: float) -> float:
         z[where[int(b)]] += 1
         if kind == 0:  # sphere-sphere: both spheres
             z[where[int(a)]] += 1
-    return float(z[state.inside].mean())
+    counted = state.inside & ~np.isin(state.id, np.asarray(extracted, dtype=np.int64))
+    return float(z[counted].mean())
 
 
 def collect(runs_csv: Path, sweep: Path, out: Path) -> None:
@@ -62,9 +66,12 @@ def collect(runs_csv: Path, sweep: Path, out: Path) -> None:
     for r in cat[(cat.status == "done") & (cat.regime == "triggered")].itertuples():
         with Run(sweep / r.folder) as run:
             d = run.d
-            start, critical = run.snapshot(0), run.snapshot(int(r.n_s) - 1)
+            n_crit = int(r.n_s) - 1
+            start, critical = run.snapshot(0), run.snapshot(n_crit)
+            table = run.table
+            extracted = table.extracted_id[(table.n >= 1) & (table.n <= n_crit)].to_numpy()
             for t in THRESHOLDS:
-                z0, zc = z_mean(start, t * d), z_mean(critical, t * d)
+                z0, zc = z_mean(start, t * d), z_mean(critical, t * d, extracted)
                 if t == 0.0 and (z0 != r.z0 or zc != r.z_c):
                     raise SystemExit(f"{sweep / r.folder}: counting with δ > 0 gives z0 = {z0}, z_c = {zc}, "
                                      f"the run measured {r.z0}, {r.z_c}: the stored contacts are not the counted ones")
@@ -76,36 +83,43 @@ def collect(runs_csv: Path, sweep: Path, out: Path) -> None:
     print(f"wrote {out} ({len(rows) // len(THRESHOLDS)} runs, {len(THRESHOLDS)} thresholds)")
 
 
-def rise(g: pd.DataFrame) -> tuple[float, float]:
-    """Pooled change of z̄_c from the lowest to the highest θ over the N0 that have both (inverse-variance weights)."""
-    w_sum = wd_sum = 0.0
-    for _, h in g.groupby("N0"):
+def rises(g: pd.DataFrame) -> tuple[dict[int, tuple[float, float]], tuple[float, float]]:
+    """The change of z̄_c from the lowest to the highest θ per N0 that has both (mean difference, its
+    standard error), and pooled over those N0 (inverse-variance weights)."""
+    per = {}
+    for n0, h in g.groupby("N0"):
         thetas = sorted(h.theta.unique())
         a, b = h[h.theta == thetas[0]].z_c, h[h.theta == thetas[-1]].z_c
         if len(thetas) < 2 or len(a) < 2 or len(b) < 2:
             continue
-        se2 = a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b)
-        w_sum += 1 / se2
-        wd_sum += (b.mean() - a.mean()) / se2
-    return (wd_sum / w_sum, 1 / math.sqrt(w_sum)) if w_sum else (math.nan, math.nan)
+        per[int(n0)] = (float(b.mean() - a.mean()), math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b)))
+    w = {n0: 1 / se ** 2 for n0, (_, se) in per.items()}
+    if not w:
+        return per, (math.nan, math.nan)
+    return per, (sum(w[k] * per[k][0] for k in w) / sum(w.values()), 1 / math.sqrt(sum(w.values())))
 
 
 def report(df: pd.DataFrame) -> list[str]:
     d = 0.04  # the default diameter [m], for the nm column only
     lo, hi = df.theta.min(), df.theta.max()
-    lines = [f"| threshold [d] | [nm] | z̄_0 (846, 20°) | z̄_c pooled (N0 > 90, θ > 18°) | runs | z̄_c from {lo:g}° to "
-             f"{hi:g}°, pooled over N0 | eq. 6 n_c / measured n_c, per point (range) |", "|---|---|---|---|---|---|---|"]
+    sizes = sorted(rises(df[df.threshold_d == 0.0])[0])
+    lines = ["| threshold [d] | [nm] | z̄_0 (846, 20°) | z̄_c pooled (N0 > 90, θ > 18°), ± 95 % CI | runs | "
+             + " | ".join(f"z̄_c {lo:g}° to {hi:g}°, N0 = {n0}" for n0 in sizes)
+             + " | the same, pooled over N0 | eq. 6 n_c / measured n_c, per point (range) |",
+             "|" + "---|" * (7 + len(sizes))]
     for t, g in df.groupby("threshold_d", sort=True):
         ref = g[(g.N0 == 846) & (g.theta == 20.0)]
         z0 = f"{ref.z0.mean():.3f}" if len(ref) else "-"
         big = g[(g.N0 > 90) & (g.theta > 18.0)]
         zc, ci, n = mean_ci(big.z_c)
-        dz, se = rise(g)
+        per, (dz, se) = rises(g)
         ratios = [n_c_predicted(p.z0.mean(), p.z_c.mean(), int(n0)) / p.n_c.mean()
                   for (n0, _), p in g.groupby(["N0", "theta"])]
-        lines.append(f"| {t:g} | {t * d * 1e9:.0f} | {z0} | {zc:.3f} ± {ci:.3f} | {n} | {dz:+.3f} ± {se:.3f} "
-                     f"({dz / se:.1f} SE) | {min(ratios):.2f}-{max(ratios):.2f} |")
-    lines += ["", f"(The paper: z̄_0 ≈ 5.22, z̄_c = {PAPER_ZC}; the measured n_c is the same at every threshold.)"]
+        cells = [f"{per[n0][0]:+.2f} ± {per[n0][1]:.2f}" if n0 in per else "-" for n0 in sizes]
+        lines.append(f"| {t:g} | {t * d * 1e9:.0f} | {z0} | {zc:.3f} ± {ci:.3f} | {n} | " + " | ".join(cells)
+                     + f" | {dz:+.3f} ± {se:.3f} ({dz / se:.1f} SE) | {min(ratios):.2f}-{max(ratios):.2f} |")
+    lines += ["", "(The changes with θ: mean difference ± its standard error. The paper: z̄_0 ≈ 5.22, "
+              f"z̄_c = {PAPER_ZC}; the measured n_c is the same at every threshold.)"]
     return lines
 
 

@@ -241,7 +241,8 @@ def test_warnings_of_runs_in_threads_go_to_their_own_run():
 def test_packing_into_kept_buffers_gives_the_fresh_pack():
     # an ensemble packs every launch into the same buffers (batch.Buffers): a wider launch, then a
     # narrower one with other pair counts, then a wider one again must each give the fresh arrays,
-    # zero padding of the pair rows included, whatever the buffers held before
+    # whatever the buffers held before (the scenes' pair arrays are longer than any launch's rows,
+    # so the zero padding is tested below)
     from tiltdem.ensemble import batch as B
     from tiltdem.protocol.setup import build_scene
 
@@ -263,6 +264,17 @@ def test_packing_into_kept_buffers_gives_the_fresh_pack():
                 a, b = getattr(fresh, name), getattr(reused, name)
                 assert a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), (group, name)
                 assert b.flags.c_contiguous, name
+
+
+def test_rows_shorter_than_the_launch_are_zero_padded_in_a_used_buffer():
+    from tiltdem.ensemble import batch as B
+
+    kept = B.Buffers()
+    kept.array("x", (2, 5, 3), np.float64)[...] = np.nan  # what an earlier launch left there
+    short, full = np.ones((2, 3)), np.full((7, 3), 2.0)
+    out = B._stack([short, full], kept.array("x", (2, 5, 3), np.float64))
+    assert np.array_equal(out[0], np.vstack([short, np.zeros((3, 3))]))  # its 2 rows, then zeros
+    assert np.array_equal(out[1], full[:5])  # the first 5 rows of a longer array
 
 
 def test_pack_then_unpack_leaves_a_scene_as_it_was():
