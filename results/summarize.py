@@ -17,7 +17,10 @@ one, a run in two of them, by its hash, counted once) and prints Markdown:
 * with ``--difference COLUMN`` (one of the ``--by`` columns): per value of the other ``--by``
   columns, the change of the mean z̄_c and n_c of the triggered runs from the lowest to the highest
   value of COLUMN, with its standard error (sqrt(s1²/n1 + s2²/n2)) and their ratio, and the changes
-  of z̄_c pooled over the groups (weighted by their inverse variances).
+  of z̄_c pooled over the groups (weighted by their inverse variances);
+* with ``--paired`` too: the same from the seeds that have a triggered run at both values only, the
+  mean of the per-seed differences with their standard error (sd/sqrt(n)), and in how many of those
+  seeds n_c is the same at both.
 """
 
 from __future__ import annotations
@@ -119,10 +122,12 @@ def band_table(df: pd.DataFrame, by: list[str]) -> list[str]:
     return lines
 
 
-def difference_table(df: pd.DataFrame, by: list[str], column: str) -> list[str]:
+def difference_table(df: pd.DataFrame, by: list[str], column: str, paired: bool = False) -> list[str]:
     others = [c for c in by if c != column]
-    head = others + [f"{column}: from", "to", "runs", "z̄_c: change ± standard error", "in standard errors",
-                     "n_c: change ± standard error", "in standard errors"]
+    head = others + [f"{column}: from", "to", "seeds with both" if paired else "runs", "z̄_c: change ± standard error",
+                     "in standard errors", "n_c: change ± standard error", "in standard errors"]
+    if paired:
+        head.append("the same n_c")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     changes = []
     trig = df[(df.regime == "triggered") & df.z_c.notna() & df.n_c.notna()]
@@ -132,16 +137,28 @@ def difference_table(df: pd.DataFrame, by: list[str], column: str) -> list[str]:
         if len(values) < 2:
             continue
         a, b = g[g[column] == values[0]], g[g[column] == values[-1]]
-        if len(a) < 2 or len(b) < 2:
+        if paired:
+            both = a.merge(b, on="seed", suffixes=("_a", "_b"))
+            if len(both) < 2:
+                continue
+            cells = [f"{k:g}" for k in key] + [f"{values[0]:g}", f"{values[-1]:g}", str(len(both))]
+        elif len(a) < 2 or len(b) < 2:
             continue
-        cells = [f"{k:g}" for k in key] + [f"{values[0]:g}", f"{values[-1]:g}", f"{len(a)} and {len(b)}"]
+        else:
+            cells = [f"{k:g}" for k in key] + [f"{values[0]:g}", f"{values[-1]:g}", f"{len(a)} and {len(b)}"]
         for q in ("z_c", "n_c"):
-            d = float(b[q].mean() - a[q].mean())
-            se = math.sqrt(a[q].var(ddof=1) / len(a) + b[q].var(ddof=1) / len(b))
+            if paired:
+                per_seed = both[f"{q}_b"] - both[f"{q}_a"]
+                d, se = float(per_seed.mean()), float(per_seed.std(ddof=1)) / math.sqrt(len(per_seed))
+            else:
+                d = float(b[q].mean() - a[q].mean())
+                se = math.sqrt(a[q].var(ddof=1) / len(a) + b[q].var(ddof=1) / len(b))
             digits = 3 if q == "z_c" else 1
             cells += [f"{d:+.{digits}f} ± {se:.{digits}f}", f"{d / se:.1f}" if se > 0 else "-"]
             if q == "z_c" and se > 0:
                 changes.append((d, se))
+        if paired:
+            cells.append(f"{int((both.n_c_a == both.n_c_b).sum())} of {len(both)}")
         lines.append("| " + " | ".join(cells) + " |")
     if len(changes) > 1:
         w = [1 / se ** 2 for _, se in changes]
@@ -158,7 +175,12 @@ def main(argv=None) -> int:
     ap.add_argument("--by", nargs="+", default=["N0", "theta"], help="the columns that make a point")
     ap.add_argument("--difference", metavar="COLUMN", help="one of the --by columns: the change of z̄_c and n_c "
                     "from its lowest to its highest value, per value of the others")
+    ap.add_argument("--paired", action="store_true", help="with --difference: per-seed differences, from the seeds "
+                    "with a triggered run at both values")
     args = ap.parse_args(argv)
+    if args.paired and args.difference is None:
+        print("error: --paired needs --difference COLUMN", file=sys.stderr)
+        return 2
     if args.difference is not None and args.difference not in args.by:
         print(f"error: --difference {args.difference}: must be one of the --by columns ({' '.join(args.by)})",
               file=sys.stderr)
@@ -185,8 +207,9 @@ def main(argv=None) -> int:
         print("\nThe model's band: eq. 6 from the point's z̄_0 at its z̄_c ± sd, against the measured n_c\n")
         print("\n".join(band))
     if args.difference is not None:
-        print(f"\nFrom the lowest to the highest {args.difference}, triggered runs\n")
-        print("\n".join(difference_table(done, args.by, args.difference)))
+        how = "paired by seed" if args.paired else "triggered runs"
+        print(f"\nFrom the lowest to the highest {args.difference}, {how}\n")
+        print("\n".join(difference_table(done, args.by, args.difference, args.paired)))
     return 0
 
 
