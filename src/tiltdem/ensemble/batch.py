@@ -11,10 +11,10 @@ CPU step's, up to the rounding of the device's arithmetic (its own fused multipl
 
 Packing the whole state at every launch costs host time and transfers (measured by
 ``benchmarks/bench_gpu.py``). An ensemble packs into host arrays it keeps from launch to launch
-(``Buffers``, through its ``Launcher``), so a launch copies the state without allocating it anew (the
-small per-replica arrays, the slots' scratch, never touched on the host, and the device arrays are
-still allocated per launch); keeping the state on the device between launches is the next step once
-a GPU has measured it.
+(``Buffers``, through its ``Launcher``), so a launch copies the state without allocating it anew
+(still allocated per launch: the small per-replica arrays, the slots' scratch, which the host never
+touches, and the device arrays); keeping the state on the device between launches is the next step
+once a GPU has measured it.
 """
 
 from __future__ import annotations
