@@ -33,14 +33,14 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from summarize import mean_ci  # noqa: E402
+from summarize import change, mean_ci, pooled_change  # noqa: E402
 
 from tiltdem.analysis.run import Run  # noqa: E402
 from tiltdem.model import PAPER_ZC, n_c_predicted  # noqa: E402
+from tiltdem.storage.vtk import KIND_FLOOR, KIND_SPHERE  # noqa: E402  (the contacts' kind codes)
 
 # overlap thresholds [d]: 0 (the runs' rule), then 4 nm to 1.2 µm for d = 40 mm
 THRESHOLDS = (0.0, 1e-7, 1e-6, 3e-6, 1e-5, 3e-5)
-FLOOR = 1  # contact kind of the floor (storage.output: 0 sphere-sphere, 1 floor, 2 fence plate)
 
 
 def z_mean(state, threshold: float, extracted=()) -> float:
@@ -48,12 +48,12 @@ def z_mean(state, threshold: float, extracted=()) -> float:
     overlap exceeds ``threshold`` [m] (a contact with a sphere outside counts for the one inside).
     ``extracted``: the ids extracted so far; one still there is rising, and the runs leave it out."""
     c = state.contacts
-    use = (c.kind != FLOOR) & (c.overlap > threshold)
+    use = (c.kind != KIND_FLOOR) & (c.overlap > threshold)
     where = {int(k): q for q, k in enumerate(state.id)}
     z = np.zeros(len(state.id), dtype=np.int64)
     for kind, a, b in zip(c.kind[use], c.id1[use], c.id2[use]):
         z[where[int(b)]] += 1
-        if kind == 0:  # sphere-sphere: both spheres
+        if kind == KIND_SPHERE:  # both spheres
             z[where[int(a)]] += 1
     counted = state.inside & ~np.isin(state.id, np.asarray(extracted, dtype=np.int64))
     return float(z[counted].mean())
@@ -92,11 +92,8 @@ def rises(g: pd.DataFrame) -> tuple[dict[int, tuple[float, float]], tuple[float,
         a, b = h[h.theta == thetas[0]].z_c, h[h.theta == thetas[-1]].z_c
         if len(thetas) < 2 or len(a) < 2 or len(b) < 2:
             continue
-        per[int(n0)] = (float(b.mean() - a.mean()), math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b)))
-    w = {n0: 1 / se ** 2 for n0, (_, se) in per.items()}
-    if not w:
-        return per, (math.nan, math.nan)
-    return per, (sum(w[k] * per[k][0] for k in w) / sum(w.values()), 1 / math.sqrt(sum(w.values())))
+        per[int(n0)] = change(a, b)
+    return per, (pooled_change(list(per.values())) if per else (math.nan, math.nan))
 
 
 def report(df: pd.DataFrame) -> list[str]:

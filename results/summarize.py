@@ -122,6 +122,17 @@ def band_table(df: pd.DataFrame, by: list[str]) -> list[str]:
     return lines
 
 
+def change(a: pd.Series, b: pd.Series) -> tuple[float, float]:
+    """The mean of ``b`` less the mean of ``a``, and its standard error sqrt(s_a²/n_a + s_b²/n_b)."""
+    return float(b.mean() - a.mean()), math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+
+
+def pooled_change(changes: list[tuple[float, float]]) -> tuple[float, float]:
+    """The inverse-variance mean of (change, standard error) pairs, and its standard error."""
+    w = [1 / se ** 2 for _, se in changes]
+    return sum(wi * d for wi, (d, _) in zip(w, changes)) / sum(w), 1 / math.sqrt(sum(w))
+
+
 def difference_table(df: pd.DataFrame, by: list[str], column: str, paired: bool = False) -> list[str]:
     others = [c for c in by if c != column]
     head = others + [f"{column}: from", "to", "seeds with both" if paired else "runs", "z̄_c: change ± standard error",
@@ -151,8 +162,7 @@ def difference_table(df: pd.DataFrame, by: list[str], column: str, paired: bool 
                 per_seed = both[f"{q}_b"] - both[f"{q}_a"]
                 d, se = float(per_seed.mean()), float(per_seed.std(ddof=1)) / math.sqrt(len(per_seed))
             else:
-                d = float(b[q].mean() - a[q].mean())
-                se = math.sqrt(a[q].var(ddof=1) / len(a) + b[q].var(ddof=1) / len(b))
+                d, se = change(a[q], b[q])
             digits = 3 if q == "z_c" else 1
             cells += [f"{d:+.{digits}f} ± {se:.{digits}f}", f"{d / se:.1f}" if se > 0 else "-"]
             if q == "z_c" and se > 0:
@@ -161,9 +171,7 @@ def difference_table(df: pd.DataFrame, by: list[str], column: str, paired: bool 
             cells.append(f"{int((both.n_c_a == both.n_c_b).sum())} of {len(both)}")
         lines.append("| " + " | ".join(cells) + " |")
     if len(changes) > 1:
-        w = [1 / se ** 2 for _, se in changes]
-        d = sum(wi * di for wi, (di, _) in zip(w, changes)) / sum(w)
-        se = 1 / math.sqrt(sum(w))
+        d, se = pooled_change(changes)
         lines += ["", f"Pooled over the {len(changes)} groups: z̄_c changes by {d:+.3f} ± {se:.3f} "
                   f"({d / se:.1f} standard errors)."]
     return lines

@@ -725,7 +725,6 @@ class SceneAt:
         return self.pairs.i.copy(), self.pairs.j.copy(), w.cand_s.copy(), w.cand_p.copy()
 
 
-
 def _check(ok: bool, name: str, value, rule: str) -> None:
     """Refuse a bad Scene argument with a message naming it and its allowed range."""
     if not ok:
